@@ -1,0 +1,57 @@
+"""Design values of the board's controller: one section (``[controller]``) of the parameters.
+
+The interface facts the board also needs (gear ratio N, rated motor speed,
+encoder resolution) are *not* repeated here: they live in the plant and
+interface sections and are passed in explicitly where needed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: BCD variants by name.  ``ideal`` is the paper's reference characteristic: the
+#: drive with zero backlash; on the board it is the same as ``none``.
+COMPENSATORS = ("none", "bias", "cross", "ideal")
+#: Integer codes of the variants, shared by the float reference and the integer model.
+COMP_NONE, COMP_BIAS, COMP_CROSS = 0, 1, 2
+
+
+def compensator_code(name: str) -> int:
+    """Map a compensator name to its integer code (``ideal`` runs as ``none``)."""
+    if name not in COMPENSATORS:
+        raise ValueError(f"parameter controller.compensator must be one of {COMPENSATORS}, got {name!r}")
+    return {"none": COMP_NONE, "ideal": COMP_NONE, "bias": COMP_BIAS, "cross": COMP_CROSS}[name]
+
+
+@dataclass(frozen=True)
+class ControllerDesign:
+    """Position PI + BCD design values (float, SI except where the name says deg).
+
+    Position loop: v = theta + x,  x <- x + (Ts/Ti) theta  (shared integrator),
+    omega_ref_i = N * Kv * theta_i, clipped to +-omega_max.
+    """
+    Ts: float = 1.0e-3           # control period [s]
+    Kv: float = 3.0              # position loop gain [1/s]
+    Ti: float = 2.0              # integral time of the position PI [s]
+    compensator: str = "cross"   # none | bias | cross | ideal
+    delta_deg: float = 0.02      # bias scheme: displacement signal [deg, output side]
+    T1: float = 0.2              # cross scheme: lag time constant, channel 1 [s]
+    T2: float = 0.2              # cross scheme: lag time constant, channel 2 [s]
+
+    def __post_init__(self) -> None:
+        for name in ("Ts", "Kv", "Ti", "delta_deg", "T1", "T2"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"parameter controller.{name} must be a finite number, got {v!r}")
+        for name in ("Ts", "Kv", "Ti"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"parameter controller.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("delta_deg", "T1", "T2"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"parameter controller.{name} must be >= 0, got {getattr(self, name)!r}")
+        compensator_code(self.compensator)
+
+    @property
+    def delta(self) -> float:
+        """Bias displacement [rad]."""
+        return math.radians(self.delta_deg)

@@ -1,0 +1,139 @@
+"""Float reference of the board: position PI + BCD (none / bias / cross).
+
+This is the model the integer firmware is judged against.  The step is one
+flat function of floats (:func:`controller_step`) so that it reads like C, can
+be compiled unchanged with numba for batch simulation (``hil.sim``), and is
+the single definition used everywhere (simulation, equivalence, HIL shadow).
+
+Equations, per control period Ts (k = sample index; angles in rad at the
+output shaft, speeds in rad/s at the motor):
+
+    theta[k]  = wrap(phi_c[k] - phi_L[k])                 dynamic error, wrapped to [-pi, pi)
+    v[k]      = theta[k] + x[k]                           PI output (angle units)
+    x[k+1]    = clamp(x[k] + (Ts/Ti) theta[k], +-x_max)   ONE integrator shared by both channels
+    BCD:
+      none :  theta1 = theta2 = v
+      bias :  theta1 = v + delta,  theta2 = v - delta
+      cross:  p = max(v, 0), n = min(v, 0)
+              y1[k] = y1[k-1] + a1 (n - y1[k-1])          Lag_T1(n)
+              y2[k] = y2[k-1] + a2 (p - y2[k-1])          Lag_T2(p)
+              theta1 = p + y1[k],  theta2 = n + y2[k]
+    omega_ref_i = clip(N Kv theta_i, +-omega_max)         held until the next sample
+
+Lag discretisation (the same everywhere, float and integer): matched pole with
+no extra delay, a = 1 - exp(-Ts/T); T = 0 gives a = 1, i.e. unity.  The
+integrator clamp x_max = omega_max / (N Kv) is the integrator value that
+alone drives the output to its limit (a larger value only winds up).
+See docs/compensators.md for the derivation of the cross scheme.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
+
+TWO_PI = 2.0 * math.pi
+
+
+def lag_coeff(T: float, Ts: float) -> float:
+    """Matched-pole coefficient of Lag_T = 1/(T s + 1) at period Ts: a = 1 - exp(-Ts/T); 1 if T == 0."""
+    if T < 0 or Ts <= 0:
+        raise ValueError(f"lag needs T >= 0 and Ts > 0, got T={T!r}, Ts={Ts!r}")
+    return 1.0 if T == 0.0 else 1.0 - math.exp(-Ts / T)
+
+
+def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, gain, w_max):
+    """One control period of the float reference.
+
+    Args (floats unless stated): phi_c, phi_l guidance / load angle [rad];
+    x integrator state [rad]; y1, y2 lag states [rad]; mode (int) COMP_*;
+    ki_ts = Ts/Ti [-]; x_max integrator clamp [rad]; delta bias [rad];
+    a1, a2 lag coefficients [-]; gain = N Kv [1/s]; w_max speed limit [rad/s].
+
+    Returns (w1, w2, x_next, y1, y2, theta, v): speed references [rad/s],
+    next states, dynamic error and PI output [rad].
+    """
+    d = phi_c - phi_l
+    theta = d - TWO_PI * math.floor((d + math.pi) / TWO_PI)
+    v = theta + x
+    xn = x + ki_ts * theta
+    if xn > x_max:
+        xn = x_max
+    elif xn < -x_max:
+        xn = -x_max
+    if mode == 2:            # COMP_CROSS
+        p = v if v > 0.0 else 0.0
+        n = v if v < 0.0 else 0.0
+        y1 = y1 + a1 * (n - y1)
+        y2 = y2 + a2 * (p - y2)
+        th1 = p + y1
+        th2 = n + y2
+    elif mode == 1:          # COMP_BIAS
+        th1 = v + delta
+        th2 = v - delta
+    else:                    # COMP_NONE
+        th1 = v
+        th2 = v
+    w1 = gain * th1
+    w2 = gain * th2
+    if w1 > w_max:
+        w1 = w_max
+    elif w1 < -w_max:
+        w1 = -w_max
+    if w2 > w_max:
+        w2 = w_max
+    elif w2 < -w_max:
+        w2 = -w_max
+    return w1, w2, xn, y1, y2, theta, v
+
+
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS) == (0, 1, 2)  # literals used in controller_step
+
+
+@dataclass(frozen=True)
+class ReferenceCoeffs:
+    """Coefficients of the float reference, computed once from the design (``init``)."""
+    mode: int
+    ki_ts: float
+    x_max: float
+    delta: float
+    a1: float
+    a2: float
+    gain: float
+    w_max: float
+
+    @classmethod
+    def from_design(cls, design: ControllerDesign, gear_ratio: float, omega_max: float) -> "ReferenceCoeffs":
+        """Derive coefficients; gear_ratio N [-] and omega_max [rad/s] come from the plant section."""
+        if gear_ratio <= 0 or omega_max <= 0:
+            raise ValueError(f"gear_ratio and omega_max must be > 0, got {gear_ratio!r}, {omega_max!r}")
+        gain = gear_ratio * design.Kv
+        return cls(mode=compensator_code(design.compensator), ki_ts=design.Ts / design.Ti,
+                   x_max=omega_max / gain, delta=design.delta,
+                   a1=lag_coeff(design.T1, design.Ts), a2=lag_coeff(design.T2, design.Ts),
+                   gain=gain, w_max=omega_max)
+
+    def as_tuple(self) -> tuple:
+        return (self.mode, self.ki_ts, self.x_max, self.delta, self.a1, self.a2, self.gain, self.w_max)
+
+
+class ReferenceController:
+    """Stateful wrapper: ``init`` (constructor / :meth:`reset`) apart from :meth:`step`."""
+
+    def __init__(self, design: ControllerDesign, gear_ratio: float, omega_max: float):
+        self.coeffs = ReferenceCoeffs.from_design(design, gear_ratio, omega_max)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = 0.0
+        self.y1 = 0.0
+        self.y2 = 0.0
+        self.theta = 0.0
+        self.v = 0.0
+
+    def step(self, phi_c: float, phi_l: float) -> tuple[float, float]:
+        """Sample guidance and load angle [rad]; return the speed references (w1, w2) [rad/s]."""
+        w1, w2, self.x, self.y1, self.y2, self.theta, self.v = controller_step(
+            phi_c, phi_l, self.x, self.y1, self.y2, *self.coeffs.as_tuple())
+        return w1, w2
