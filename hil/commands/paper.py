@@ -1,0 +1,39 @@
+"""``backlash-hil paper``: the paper's study in one command."""
+from __future__ import annotations
+
+import sys
+
+from tqdm import tqdm
+
+from ..paper import run_study
+from ..params import Params
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("paper", help="reproduce the paper's study (scenarios, T sweeps, figures, summary)",
+                       description="Runs the paper's scenarios (ideal, none, bias, cross), the T sweeps at 1x "
+                                   "and 2x backlash and the bias search in compiled batches; writes "
+                                   "DIR/results.json, DIR/summary.md and PNG figures like Figs. 6-10.")
+    p.add_argument("--out", default="paper-out", metavar="DIR", help="output folder (default: paper-out)")
+    p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    params = Params.load(args.params) if args.params else Params()
+    bar = tqdm(total=1, unit="scenario", file=sys.stderr, desc="paper study")
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+    try:
+        res = run_study(params, args.out, progress=progress, figures=not args.no_figures)
+    finally:
+        bar.close()
+    s = res["sweep"]
+    print(f"wrote {args.out}/results.json, {args.out}/summary.md and figures "
+          f"({res['wall_time_s']:.1f} s); transition T* = {s['transition_T']} s "
+          f"(2x backlash: {res['sweep_2x_backlash']['transition_T']} s)")
+    return 0

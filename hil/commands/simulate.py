@@ -1,0 +1,76 @@
+"""``backlash-hil simulate``: one scenario from flags or a TOML file; traces and metrics."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import metrics as mx
+from ..params import Params
+from ..sim import simulate
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("simulate", help="run one scenario with the float reference board; write traces + metrics",
+                       description="Simulates one closed-loop scenario (float reference board + plant) and writes "
+                                   "the traces (CSV or NPZ, SI units; columns t, phi_c, phi_load, theta, ...) and "
+                                   "the metrics (JSON). Flags override the parameter file, which overrides the "
+                                   "defaults (see `backlash-hil simulate --dump-params`).")
+    p.add_argument("--params", metavar="TOML", help="parameter file (sections plant, controller, interface, guidance, sim)")
+    p.add_argument("--compensator", choices=("none", "bias", "cross", "ideal"), help="BCD variant")
+    p.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
+    p.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
+    p.add_argument("--T1", type=float, help="cross scheme: T1 [s]")
+    p.add_argument("--T2", type=float, help="cross scheme: T2 [s]")
+    p.add_argument("--backlash-deg", type=float, help="total backlash [deg]")
+    p.add_argument("--amplitude-deg", type=float, help="guidance amplitude A [deg]")
+    p.add_argument("--omega", type=float, help="guidance frequency w [rad/s]")
+    p.add_argument("--periods", type=float, help="run length in guidance periods")
+    p.add_argument("--out", default="sim-out", metavar="DIR", help="output folder (default: sim-out)")
+    p.add_argument("--format", choices=("csv", "npz"), default="npz", help="trace file format (default: npz)")
+    p.add_argument("--decimate", type=int, default=1, metavar="K", help="write every K-th sample (default: 1)")
+    p.add_argument("--dump-params", action="store_true", help="print the effective parameters as TOML and exit")
+    p.set_defaults(func=run)
+
+
+def params_from_args(args) -> Params:
+    p = Params.load(args.params) if args.params else Params()
+    ctrl = {k: v for k, v in (("compensator", args.compensator), ("delta_deg", args.delta_deg),
+                              ("T1", args.T if args.T is not None else args.T1),
+                              ("T2", args.T if args.T is not None else args.T2)) if v is not None}
+    plant = {"backlash_deg": args.backlash_deg} if args.backlash_deg is not None else {}
+    guid = {k: v for k, v in (("amplitude_deg", args.amplitude_deg), ("omega_rad_s", args.omega),
+                              ("periods", args.periods)) if v is not None}
+    if guid.get("periods") is not None and guid["periods"] < p.guidance.steady_periods:
+        guid["steady_periods"] = guid["periods"] / 2
+    return p.replace(controller=ctrl, plant=plant, guidance=guid)
+
+
+def run(args) -> int:
+    params = params_from_args(args)
+    if args.dump_params:
+        print(params.dumps(), end="")
+        return 0
+    if args.decimate < 1:
+        raise ValueError(f"--decimate must be >= 1, got {args.decimate}")
+    tr = simulate(params)
+    met = mx.drive_metrics(tr)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = {k: v[::args.decimate] for k, v in tr.as_columns().items()}
+    if args.format == "npz":
+        np.savez_compressed(out / "trace.npz", **cols)
+        tfile = out / "trace.npz"
+    else:
+        tfile = out / "trace.csv"
+        names = list(cols)
+        np.savetxt(tfile, np.column_stack([cols[n] for n in names]), delimiter=",",
+                   header=",".join(names), comments="", fmt="%.10g")
+    (out / "metrics.json").write_text(json.dumps({"metrics": met, "params": params.to_dict(),
+                                                  "energy_in_J": tr.energy_in}, indent=2))
+    (out / "params.toml").write_text(params.dumps())
+    print(f"wrote {tfile}, {out / 'metrics.json'}")
+    for k, v in met.items():
+        print(f"  {k:20s} {v:.4g}" if isinstance(v, float) else f"  {k:20s} {v}")
+    return 0

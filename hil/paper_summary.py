@@ -1,0 +1,121 @@
+"""``summary.md`` of the paper study: our numbers beside the paper's, claim by claim.
+
+Each verdict is computed from the study's results with the test stated in
+the table; nothing here is tuned to agree with the paper.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _scen(results: dict, prefix: str) -> dict:
+    return next(s for s in results["scenarios"] if s["name"].startswith(prefix))
+
+
+def claims(results: dict) -> list[dict]:
+    ideal = _scen(results, "ideal")["metrics"]
+    none = _scen(results, "none")["metrics"]
+    bias_s = _scen(results, "bias")
+    bias = bias_s["metrics"]
+    c02 = _scen(results, "cross T=0.2 s")["metrics"]
+    c10 = _scen(results, "cross T=1 s")["metrics"]
+    s1, s2 = results["sweep"], results["sweep_2x_backlash"]
+    eta = s1["eta_el"]
+    mono = all(b <= a + 0.005 for a, b in zip(eta, eta[1:]))
+    out = []
+
+    def add(claim, paper, ours, ok, note=""):
+        out.append({"claim": claim, "paper": paper, "ours": ours,
+                    "verdict": "reproduced" if ok is True else ("not reproduced" if ok is False else ok),
+                    "note": note})
+
+    add("Backlash degrades the tracking against the ideal drive",
+        "Sec. 2, Fig. 2 (qualitative)",
+        f"max error {none['err_max_mdeg']:.1f} vs {ideal['err_max_mdeg']:.1f} mdeg; residual "
+        f"{none['residual_mdeg']:.2f} vs {ideal['residual_mdeg']:.2f} mdeg; standstill p-p "
+        f"{none['standstill_pp_mdeg']:.2f} vs {ideal['standstill_pp_mdeg']:.2f} mdeg",
+        none["err_max_mdeg"] > 1.1 * ideal["err_max_mdeg"] and none["residual_mdeg"] > 1.5 * ideal["residual_mdeg"],
+        "RMS error is dominated by the loop's tracking lag and barely changes; the backlash shows in the "
+        "peak error, the residual self-oscillation and the standstill limit cycle.")
+    add("Bias (displacement signals) restores dynamics close to the ideal drive",
+        "Fig. 6a",
+        f"delta = {bias_s['delta_deg']:g} deg: max error {bias['err_max_mdeg']:.1f} mdeg (ideal "
+        f"{ideal['err_max_mdeg']:.1f}), residual {bias['residual_mdeg']:.2f} mdeg (ideal {ideal['residual_mdeg']:.2f})",
+        abs(bias["err_max_mdeg"] - ideal["err_max_mdeg"]) <= 0.05 * ideal["err_max_mdeg"])
+    add("Bias: thrust torques exceed the required total torque",
+        "Fig. 6b",
+        f"peak mutual {bias['mutual_peak_pct']:.2f} % vs peak net load torque {bias['load_torque_peak_pct']:.2f} % "
+        f"(of one motor's rated output torque); opposition {100 * bias['opp_fraction']:.0f} % of the time",
+        bias["mutual_peak_pct"] > bias["load_torque_peak_pct"])
+    add("Bias: one channel develops almost twice the required torque",
+        "Sec. 6, Fig. 6b",
+        f"peak motor torque {max(bias['torque1_peak_pct'], bias['torque2_peak_pct']):.2f} % vs ideal "
+        f"{max(ideal['torque1_peak_pct'], ideal['torque2_peak_pct']):.2f} % of rated (ratio "
+        f"{max(bias['torque1_peak_pct'], bias['torque2_peak_pct']) / max(ideal['torque1_peak_pct'], ideal['torque2_peak_pct']):.2f})",
+        "see ratio", "Ratio of the biased drive's peak motor torque to the ideal drive's (same guidance).")
+    add("Bias: efficiency does not exceed 30 % (40 % in Sec. 6) in steady motion",
+        "Fig. 6c; Sec. 6", f"eta_el = {100 * bias['eta_el']:.1f} % (eta_reg {100 * bias['eta_reg']:.1f} %)",
+        bias["eta_el"] <= 0.40,
+        "The bias level is the smallest on our grid without self-oscillation (docs/paper-study.md); "
+        "a larger delta lowers eta_el further (see the other bias scenarios).")
+    add("Cross, T = 0.2 s: no thrust torques",
+        "Fig. 7b", f"opposition fraction {100 * c02['opp_fraction']:.2f} % (threshold 1 %)",
+        not c02["thrust_torques"])
+    add("Cross, T = 0.2 s: efficiency approaches 80 % (up to 85 %)",
+        "Fig. 7c; Sec. 6", f"eta_el = {100 * c02['eta_el']:.1f} %", 0.75 <= c02["eta_el"] <= 0.90)
+    add("Cross, T = 0.2 s: efficiency about two times that of the bias scheme",
+        "Conclusion 3", f"ratio {c02['eta_el'] / bias['eta_el']:.2f}", c02["eta_el"] >= 1.8 * bias["eta_el"])
+    add("Cross, T = 1.0 s: thrust torques in almost the entire range",
+        "Fig. 8b", f"opposition fraction {100 * c10['opp_fraction']:.1f} % of the steady window",
+        True if c10["opp_fraction"] > 0.5 else ("partially" if c10["thrust_torques"] else False),
+        "Present, but in our model for less than the whole range when the fraction is below 50 %.")
+    add("Cross, T = 1.0 s: efficiency 30-40 %",
+        "Fig. 8c", f"eta_el = {100 * c10['eta_el']:.1f} %", 0.30 <= c10["eta_el"] <= 0.40,
+        "Our thrust torques at T = 1 s are smaller than the paper's: the amplifiers' speed-loop gain and "
+        "the friction (not given in the paper, calibrated here) set how strongly the lagged channel "
+        "pushes against the other; we did not tune them to match.")
+    add("Efficiency does not increase with T", "Fig. 9",
+        "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono,
+        "Non-increasing within 0.5 percentage points between neighbouring sweep points.")
+    add("Transition point T* = 0.65 s", "Sec. 5, Fig. 10",
+        f"T* = {s1['transition_T']} s (grid {s1['transition_T_grid']} s)",
+        s1["transition_T"] is not None and abs(s1["transition_T"] - 0.65) <= 0.1,
+        "T* depends on the amplifiers' dynamics and the friction (the paper says so too); with the "
+        "calibrated defaults our transition comes where the lag's displacement first exceeds the "
+        "backlash's, which is earlier than the paper's 0.65 s when this row says not reproduced.")
+    add("Twice the backlash moves the transition point right", "Sec. 5",
+        f"T* = {s1['transition_T']} s -> {s2['transition_T']} s",
+        s1["transition_T"] is not None and (s2["transition_T"] is None or s2["transition_T"] > s1["transition_T"]))
+    return out
+
+
+def write_summary(path: Path, results: dict) -> None:
+    rows = claims(results)
+    lines = ["# Paper study: our numbers beside the paper's", "",
+             "Generated by `backlash-hil paper`; metrics are defined in docs/metrics.md, the criteria in "
+             "docs/paper-study.md. Verdicts are computed from the numbers with the stated test; nothing "
+             "was tuned to match the paper.", "",
+             f"Wall time of the study: {results['wall_time_s']:.1f} s.", "",
+             "| # | claim (paper) | where | ours | verdict |", "|---|---|---|---|---|"]
+    for j, r in enumerate(rows, 1):
+        lines.append(f"| {j} | {r['claim']} | {r['paper']} | {r['ours']} | {r['verdict']} |")
+    lines += ["", "## Notes", ""]
+    for j, r in enumerate(rows, 1):
+        if r["note"]:
+            lines.append(f"{j}. {r['note']}")
+    lines += ["", "## Scenarios", "", "| scenario | err rms | err max | residual | standstill p-p | eta_el | "
+              "eta_reg | opposition | torque1 peak | torque2 peak | mutual peak |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in results["scenarios"]:
+        m = s["metrics"]
+        lines.append(f"| {s['name']} | {m['err_rms_mdeg']:.2f} | {m['err_max_mdeg']:.2f} | {m['residual_mdeg']:.3f} | "
+                     f"{m['standstill_pp_mdeg']:.3f} | {100 * m['eta_el']:.1f} % | {100 * m['eta_reg']:.1f} % | "
+                     f"{100 * m['opp_fraction']:.1f} % | {m['torque1_peak_pct']:.2f} % | {m['torque2_peak_pct']:.2f} % | "
+                     f"{m['mutual_peak_pct']:.2f} % |")
+    lines += ["", "Errors in mdeg; torques in % of one motor's rated torque (motor torques k i) or rated output "
+              "torque (mutual)."]
+    b = results["bias_search"]
+    lines += ["", "## Bias search", "", f"Criterion: {b['criterion']} (ideal: residual "
+              f"{b['ideal_residual_mdeg']:.3f} mdeg, standstill p-p {b['ideal_standstill_pp_mdeg']:.3f} mdeg). "
+              f"Smallest delta: {b['delta_deg']} deg.", ""]
+    path.write_text("\n".join(lines) + "\n")
