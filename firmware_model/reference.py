@@ -15,8 +15,8 @@ output shaft, speeds in rad/s at the motor):
       none :  theta1 = theta2 = v
       bias :  theta1 = v + delta,  theta2 = v - delta
       cross:  p = max(v, 0), n = min(v, 0)
-              y1[k] = y1[k-1] + a1 (n - y1[k-1])          Lag_T1(n)
-              y2[k] = y2[k-1] + a2 (p - y2[k-1])          Lag_T2(p)
+              y1[k] = (1 - a1) y1[k-1] + a1 n[k]          Lag_T1(n)
+              y2[k] = (1 - a2) y2[k-1] + a2 p[k]          Lag_T2(p)
               theta1 = p + y1[k],  theta2 = n + y2[k]
     omega_ref_i = clip(N Kv theta_i, +-omega_max)         held until the next sample
 
@@ -65,8 +65,8 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
     if mode == 2:            # COMP_CROSS
         p = v if v > 0.0 else 0.0
         n = v if v < 0.0 else 0.0
-        y1 = y1 + a1 * (n - y1)
-        y2 = y2 + a2 * (p - y2)
+        y1 = (1.0 - a1) * y1 + a1 * n     # this form makes T = 0 (a = 1) exactly unity
+        y2 = (1.0 - a2) * y2 + a2 * p
         th1 = p + y1
         th2 = n + y2
     elif mode == 1:          # COMP_BIAS

@@ -25,7 +25,10 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from numba import njit, prange
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+from numba import njit
 
 from firmware_model import reference
 from firmware_model.reference import ReferenceCoeffs, ReferenceController
@@ -111,11 +114,14 @@ def effective_plant(params: Params):
     return params.plant
 
 
-@njit(parallel=True, cache=True)
+# Serial kernel, released GIL: batches are split across threads by the caller.  (numba's
+# parallel=True lowering changed floating-point results against the Python loop, so the
+# compiled path would no longer be bit-identical to run_loop; threads keep it identical.)
+@njit(cache=True, nogil=True)
 def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
     B = X0.shape[0]
     n = cc.shape[0]
-    for b in prange(B):
+    for b in range(B):
         x = X0[b].copy()
         p = P[b]
         work = np.zeros((5, X0.shape[1]))
@@ -146,6 +152,21 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
             r[12] = w2
             m.advance(x, w1, w2, Ts, nsub, p, work)
         xend[b] = x
+
+
+def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend) -> None:
+    """Run the kernel on contiguous slices of the batch, one thread per core."""
+    B = X0.shape[0]
+    nthreads = max(1, min(B, os.cpu_count() or 1))
+    bounds = [(B * j // nthreads, B * (j + 1) // nthreads) for j in range(nthreads)]
+    if nthreads == 1:
+        _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend)
+        return
+    with ThreadPoolExecutor(nthreads) as ex:
+        futs = [ex.submit(_batch_kernel, X0[a:b], P[a:b], C[a:b], cc, lsb, bits, Ts, nsub,
+                          out[a:b], xend[a:b]) for a, b in bounds]
+        for f in futs:
+            f.result()
 
 
 def _check_common(scenarios: Sequence[Params]) -> None:
@@ -194,7 +215,7 @@ def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
         X0 = np.stack([m.initial_state(P[j]) for j in range(len(chunk))])
         out = np.empty((len(chunk), n, len(SIGNALS)))
         xend = np.empty_like(X0)
-        _batch_kernel(X0, P, C, cc, lsb, bits, Ts, p0.sim.substeps, out, xend)
+        _run_threads(X0, P, C, cc, lsb, bits, Ts, p0.sim.substeps, out, xend)
         for j, s in enumerate(chunk):
             data = {name: out[j, :, c].copy() for name, c in _COL.items()}
             traces.append(Trace(params=s, t=t, data=data, energy_in=float(xend[j, m.X_EEL]),
