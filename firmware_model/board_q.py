@@ -1,0 +1,396 @@
+"""Integer-only model of the board: compile (floats, once) + init + step (integers only).
+
+This is the porting reference for the C firmware of a 32-bit MCU without FPU:
+:func:`board_step` is meant to be translated line by line.  It implements the
+SAME discretisation as the float reference (:mod:`firmware_model.reference`)::
+
+    theta  = wrap(phi_c - phi_L)                 [counts, exact modular difference]
+    v      = theta + x                           [A = counts * 2^F]
+    x     <- clamp(x + ki * theta, +-x_max)      [q63 accumulator, counts * 2^SX]
+    BCD none : th1 = th2 = v
+        bias : th1 = v + delta, th2 = v - delta
+        cross: p = max(v, 0), n = min(v, 0)
+               y1 <- y1 + a1 (n - y1),  y2 <- y2 + a2 (p - y2)   [q63 acc, A * 2^SL]
+               th1 = p + y1,  th2 = n + y2
+    w_i    = clip(round(G * th_i), +-SPEED_WORD_MAX)            [speed words]
+
+Formats (all chosen by :func:`compile_board`, documented in docs/fixed-point.md):
+
+* signals are q31 (``int32_t``): theta in counts, v/p/n/x/y/th in the angle
+  format A = counts * 2^F, with F the largest fraction (<= 16) for which the
+  largest angle signal (half a turn + x_max [+ delta]) fits q31;
+* the integrator and the two lags are q63 accumulators (``int64_t``) of exact
+  q31 x q31 products, as in CMSIS-DSP's ``arm_biquad_cas_df1_32x64_q31``: no
+  rounding on the accumulation at all, so a lag reaches a constant input exactly;
+* coefficients are q31 integers with a per-coefficient shift.
+
+Nothing here imports numpy, python-can, math or anything that does I/O; floats
+appear only in :func:`compile_board`.  The step never raises for any int32 input:
+out-of-range inputs saturate and are counted in the state.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
+from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_q31, add_sat_q63, clip_int,
+                         clip_sym, mul_q31_q63, rshift_rnd_q63, shift_q31, ssat32, sub_q31, wrap_diff_counts)
+
+#: largest fraction of the angle format A (more buys nothing: G * 2^-16 is far below a speed-word LSB)
+F_MAX = 16
+#: a coefficient needs at least this many significant bits (q >= 2^10: realised within 2^-11 relative)
+COEFF_MIN_Q = 1 << 10
+#: names of the saturation / overflow counters kept in :class:`BoardStateQ`
+COUNTERS = ("phi_c", "phi_l", "v", "x", "e1", "e2", "acc1", "acc2", "th1", "th2", "w1", "w2")
+
+
+# ======================================================================== compile (floats)
+@dataclass(frozen=True)
+class BoardCoeffs:
+    """Integer coefficients and formats of the board (the firmware's ``const`` block).
+
+    Angle format A = counts * 2^frac.  ``ki_q / 2^ki_shift`` = Ts/Ti; ``x_max_q`` in
+    counts * 2^ki_shift; ``a*_q / 2^a*_shift`` = lag coefficients; ``delta_q`` in A;
+    ``gain_q / 2^gain_shift`` = speed words per A LSB.
+    """
+    bits: int               # load encoder bits b (counts per turn = 2^b)
+    mode: int               # COMP_NONE / COMP_BIAS / COMP_CROSS
+    frac: int               # F: fraction bits of the angle format A
+    ki_q: int
+    ki_shift: int           # SX
+    x_max_q: int            # integrator clamp, counts * 2^SX (q63)
+    delta_q: int            # bias displacement in A
+    a1_q: int
+    a1_shift: int
+    a2_q: int
+    a2_shift: int
+    gain_q: int
+    gain_shift: int
+    word_max: int           # symmetric clip of the speed words (SPEED_WORD_MAX)
+    # derived constants (kept so that the step does no arithmetic on coefficients)
+    enc_max: int = field(init=False)
+    x_to_a: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "enc_max", (1 << self.bits) - 1)
+        object.__setattr__(self, "x_to_a", self.ki_shift - self.frac)
+
+
+@dataclass(frozen=True)
+class CoeffReport:
+    """One realised coefficient against its requested (float) value."""
+    name: str
+    unit: str
+    requested: float
+    realised: float
+    fmt: str                # e.g. "q31 / 2^41"
+
+    @property
+    def abs_error(self) -> float:
+        return self.realised - self.requested
+
+    @property
+    def rel_error(self) -> float:
+        return self.abs_error / self.requested if self.requested else (0.0 if self.realised == 0 else float("inf"))
+
+    def line(self) -> str:
+        return (f"{self.name:<8} requested {self.requested:.12g} {self.unit}, realised {self.realised:.12g} "
+                f"{self.unit} ({self.fmt}), error {self.abs_error:.3g} ({self.rel_error:.3g} rel)")
+
+
+@dataclass(frozen=True)
+class CompileReport:
+    """What :func:`compile_board` realised: formats, coefficients, quantisation errors."""
+    entries: tuple
+    formats: dict
+    lsb: dict               # physical size of one LSB of each format
+
+    def __getitem__(self, name: str) -> CoeffReport:
+        for e in self.entries:
+            if e.name == name:
+                return e
+        raise KeyError(name)
+
+    def lines(self) -> list[str]:
+        out = [f"format {k}: {v}" for k, v in self.formats.items()]
+        out += [e.line() for e in self.entries]
+        return out
+
+
+def _bad(name: str, value, msg: str) -> ValueError:
+    return ValueError(f"compile_board: {name} = {value!r} {msg}")
+
+
+def _finite_pos(name: str, v, allow_zero: bool = False) -> float:
+    import math
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _bad(name, v, "must be a finite number")
+    if v < 0 or (v == 0 and not allow_zero):
+        raise _bad(name, v, "must be >= 0" if allow_zero else "must be > 0")
+    return float(v)
+
+
+def _quantise(name: str, value: float, fmt_hint: str, max_shift: int, q_max: int = INT32_MAX,
+              range_ok=lambda s, q: True) -> tuple[int, int]:
+    """Largest shift 1 <= s <= max_shift with q = round(value * 2^s) <= q_max and range_ok(s, q)."""
+    for s in range(max_shift, 0, -1):
+        q = int(round(value * 2.0 ** s))          # compile time only: half-even is irrelevant here
+        if q <= q_max and range_ok(s, q):
+            if value > 0 and q < COEFF_MIN_Q:
+                break
+            return q, s
+    raise _bad(name, value, f"does not fit its format ({fmt_hint}): it needs at least "
+                            f"{COEFF_MIN_Q.bit_length()} significant bits in a q31 coefficient "
+                            f"with a shift <= {max_shift}")
+
+
+def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: float, load_encoder_bits: int, *,
+                  speed_word_fullscale: int = Q15_ONE, speed_word_max: int = Q15_MAX
+                  ) -> tuple[BoardCoeffs, CompileReport]:
+    """Turn design values into integer coefficients and formats (the ONLY place with floats).
+
+    Args: design (Ts, Kv, Ti, compensator, delta_deg, T1, T2); gear_ratio N [-];
+    omega_rated [rad/s at the motor] = the speed of ``speed_word_fullscale`` LSB;
+    load_encoder_bits b (2^b counts per output turn); ``speed_word_fullscale`` /
+    ``speed_word_max``: the wire scaling (pass ``hil.params.SPEED_WORD_FULLSCALE`` /
+    ``SPEED_WORD_MAX``; the defaults are the Q15 format facts and equal them).
+
+    The speed limit of both the outputs and the integrator clamp is the clip
+    speed ``omega_max = speed_word_max * omega_rated / speed_word_fullscale``, and
+    ``x_max = omega_max / (N Kv)`` as in the float reference.
+
+    Returns (coeffs, report).  Raises ValueError naming the value and the
+    format when a design value is invalid or a coefficient does not fit.
+    """
+    import math                      # compile time only: the step path never touches math or float
+    if not isinstance(design, ControllerDesign):
+        raise _bad("design", type(design).__name__, "must be a ControllerDesign")
+    Ts = _finite_pos("controller.Ts [s]", design.Ts)
+    Kv = _finite_pos("controller.Kv [1/s]", design.Kv)
+    Ti = _finite_pos("controller.Ti [s]", design.Ti)
+    T1 = _finite_pos("controller.T1 [s]", design.T1, allow_zero=True)
+    T2 = _finite_pos("controller.T2 [s]", design.T2, allow_zero=True)
+    delta_deg = _finite_pos("controller.delta_deg [deg]", design.delta_deg, allow_zero=True)
+    N = _finite_pos("gear_ratio", gear_ratio)
+    w_rated = _finite_pos("omega_rated [rad/s]", omega_rated)
+    b = load_encoder_bits
+    if isinstance(b, bool) or not isinstance(b, int) or not 8 <= b <= 30:
+        raise _bad("load_encoder_bits", b, "must be an integer in 8..30 (theta is q31 counts)")
+    for nm, v in (("speed_word_fullscale", speed_word_fullscale), ("speed_word_max", speed_word_max)):
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= Q15_ONE:
+            raise _bad(nm, v, "must be an integer in 1..2^15 (speed words are int16)")
+    if speed_word_max > Q15_MAX:
+        raise _bad("speed_word_max", speed_word_max, f"does not fit int16 (max {Q15_MAX})")
+    mode = compensator_code(design.compensator)
+
+    counts_per_rad = (1 << b) / (2.0 * math.pi)
+    half = 1 << (b - 1)
+    word_lsb = w_rated / speed_word_fullscale                  # rad/s per speed word
+    omega_max = speed_word_max * word_lsb
+    gain = N * Kv                                              # 1/s
+    x_max_counts = omega_max / gain * counts_per_rad
+    delta_counts = math.radians(delta_deg) * counts_per_rad
+    if x_max_counts >= INT32_MAX:
+        raise _bad("x_max = omega_max/(N Kv)", x_max_counts, "counts does not fit q31 counts: Kv * N too small")
+
+    # --- angle format A: largest signal = half a turn + x_max (+ delta for bias), + 1 count margin
+    a_max_counts = half + x_max_counts + (delta_counts if mode == COMP_BIAS else 0.0) + 1.0
+    frac = None
+    for f in range(F_MAX, -1, -1):
+        if a_max_counts * 2.0 ** f <= INT32_MAX:
+            frac = f
+            break
+    if frac is None:
+        raise _bad("largest angle signal", a_max_counts, "counts does not fit q31 (angle format A = counts * 2^0):"
+                   " reduce load_encoder_bits or delta")
+    a_max_q = int(math.ceil(a_max_counts * 2.0 ** frac))
+
+    # --- integrator: q63 accumulator in counts * 2^SX, increment ki_q * theta (q31 x q31)
+    ki = Ts / Ti
+    ki_q, sx = _quantise("Ts/Ti", ki, "q31 / 2^SX, accumulator q63 counts * 2^SX", 62,
+                         range_ok=lambda s, q: s > frac and x_max_counts * 2.0 ** s + q * half < 2.0 ** 62)
+    x_max_q = int(round(x_max_counts * 2.0 ** sx))
+
+    # --- bias
+    delta_q = int(round(delta_counts * 2.0 ** frac))
+    if delta_q > INT32_MAX:
+        raise _bad("controller.delta_deg", delta_deg, f"does not fit q31 in format A = counts * 2^{frac}")
+
+    # --- lags: q63 accumulator in A * 2^SL; increment a_q * e, |e| <= a_max_q (sign structure)
+    def lag(name: str, T: float) -> tuple[int, int, float]:
+        a = 1.0 if T == 0.0 else 1.0 - math.exp(-Ts / T)
+        q, s = _quantise(name, a, "q31 / 2^SL, accumulator q63 A * 2^SL", 62,
+                         range_ok=lambda s, q: a_max_q * 2.0 ** s + q * a_max_q < 2.0 ** 62)
+        return q, s, a
+    a1_q, a1_s, a1 = lag("lag coefficient a1 = 1-exp(-Ts/T1)", T1)
+    a2_q, a2_s, a2 = lag("lag coefficient a2 = 1-exp(-Ts/T2)", T2)
+
+    # --- output gain: speed words per A LSB
+    g = gain / (counts_per_rad * 2.0 ** frac) / word_lsb
+    gain_q, gain_s = _quantise("output gain N*Kv [words per A LSB]", g, "q31 / 2^SG", 62)
+
+    coeffs = BoardCoeffs(bits=b, mode=mode, frac=frac, ki_q=ki_q, ki_shift=sx, x_max_q=x_max_q,
+                         delta_q=delta_q, a1_q=a1_q, a1_shift=a1_s, a2_q=a2_q, a2_shift=a2_s,
+                         gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max)
+
+    def realised_T(q: int, s: int) -> float:
+        a = q / 2.0 ** s
+        return 0.0 if a >= 1.0 else -Ts / math.log1p(-a)
+
+    ent = [
+        CoeffReport("ki", "-", ki, ki_q / 2.0 ** sx, f"q31 {ki_q} / 2^{sx}"),
+        CoeffReport("Ti", "s", Ti, Ts * 2.0 ** sx / ki_q, "Ts / ki"),
+        CoeffReport("x_max", "counts", x_max_counts, x_max_q / 2.0 ** sx, f"q63 {x_max_q} / 2^{sx}"),
+        CoeffReport("delta", "counts", delta_counts, delta_q / 2.0 ** frac, f"q31 {delta_q} / 2^{frac}"),
+        CoeffReport("a1", "-", a1, a1_q / 2.0 ** a1_s, f"q31 {a1_q} / 2^{a1_s}"),
+        CoeffReport("T1", "s", T1, realised_T(a1_q, a1_s), "-Ts / ln(1 - a1)"),
+        CoeffReport("a2", "-", a2, a2_q / 2.0 ** a2_s, f"q31 {a2_q} / 2^{a2_s}"),
+        CoeffReport("T2", "s", T2, realised_T(a2_q, a2_s), "-Ts / ln(1 - a2)"),
+        CoeffReport("gain", "words/A", g, gain_q / 2.0 ** gain_s, f"q31 {gain_q} / 2^{gain_s}"),
+    ]
+    formats = {
+        "theta": f"q31 counts, [-2^{b - 1}, 2^{b - 1})",
+        "A": f"q31 counts * 2^{frac} (v, x, p, n, y1, y2, th1, th2), |.| <= {a_max_q}",
+        "x_acc": f"q63 counts * 2^{sx}, |.| <= {x_max_q}",
+        "lag acc": f"q63 A * 2^{a1_s} / A * 2^{a2_s}",
+        "words": f"int16, +-{speed_word_max}, {speed_word_fullscale} LSB = omega_rated",
+    }
+    lsb = {"count_rad": 1.0 / counts_per_rad, "A_rad": 1.0 / (counts_per_rad * 2.0 ** frac),
+           "word_rad_s": word_lsb, "omega_max_rad_s": omega_max, "a_max_q": a_max_q}
+    return coeffs, CompileReport(entries=tuple(ent), formats=formats, lsb=lsb)
+
+
+# ======================================================================== state (integers)
+class LagStateQ:
+    """First-order lag y <- y + a (x - y): q63 accumulator ``acc`` = y * 2^shift, output ``y`` (q31)."""
+    __slots__ = ("acc", "y")
+
+    def __init__(self) -> None:
+        self.acc = 0
+        self.y = 0
+
+
+def lag_init_q31(s: LagStateQ) -> None:
+    """Reset a lag to rest (acc = y = 0)."""
+    s.acc = 0
+    s.y = 0
+
+
+def lag_step_q31(s: LagStateQ, a_q: int, shift: int, x: int) -> tuple[int, int, int]:
+    """One lag step; x, a_q q31.  acc += a_q * (x - y) exactly (q63, saturating); y = rnd(acc >> shift).
+
+    Returns (y, e_saturated, acc_saturated) with the flags 0/1.  The increment is
+    exact (no rounding): the fixed point is y == x, so a constant input is
+    reached exactly from both sides (``y`` never overshoots its input, see
+    docs/fixed-point.md).  Never raises for q31 x.
+    """
+    e = sub_q31(x, s.y)
+    e_sat = 1 if e != x - s.y else 0
+    acc = add_sat_q63(s.acc, mul_q31_q63(a_q, e))
+    acc_sat = 1 if acc != s.acc + a_q * e else 0
+    s.acc = acc
+    s.y = y = ssat32(rshift_rnd_q63(acc, shift))
+    return y, e_sat, acc_sat
+
+
+class BoardStateQ:
+    """Everything the board keeps between samples, plus signals of the last step and the counters.
+
+    States: ``x_acc`` (q63 integrator, counts * 2^SX), ``lag1``/``lag2``.
+    Last signals (for tests and traces): ``theta`` (counts), ``v``, ``th1``, ``th2`` (A), ``w1``, ``w2``.
+    Counters ``sat_<name>`` for name in :data:`COUNTERS`: how many samples saturated that signal.
+    """
+    __slots__ = ("x_acc", "lag1", "lag2", "theta", "v", "th1", "th2", "w1", "w2", "n_steps") + \
+        tuple("sat_" + c for c in COUNTERS)
+
+    def counters(self) -> dict:
+        """The saturation counters by signal name."""
+        return {c: getattr(self, "sat_" + c) for c in COUNTERS}
+
+
+def board_init(coeffs: BoardCoeffs) -> BoardStateQ:
+    """New board state at rest: integrator and lags zero, counters zero."""
+    st = BoardStateQ()
+    board_reset(st)
+    return st
+
+
+def board_reset(st: BoardStateQ) -> None:
+    """Reset every state, signal and counter to zero (the firmware's ``init``)."""
+    st.x_acc = 0
+    st.lag1 = LagStateQ()
+    st.lag2 = LagStateQ()
+    st.theta = st.v = st.th1 = st.th2 = st.w1 = st.w2 = 0
+    st.n_steps = 0
+    for c in COUNTERS:
+        setattr(st, "sat_" + c, 0)
+
+
+def _word(gain_q: int, gain_shift: int, th: int, word_max: int) -> tuple[int, int]:
+    """Speed word = clip(rnd(gain_q * th >> gain_shift), +-word_max); th q31. Returns (word, clipped 0/1)."""
+    u = rshift_rnd_q63(mul_q31_q63(gain_q, th), gain_shift)
+    w = clip_sym(u, word_max)
+    return w, (1 if w != u else 0)
+
+
+def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
+    """One control period: guidance and load-encoder counts in, two speed words out.
+
+    phi_c_counts: multi-turn guidance, q31 counts (wider values saturate, counted ``phi_c``);
+    phi_l_counts: absolute single-turn load encoder in [0, 2^b) (outside: clipped, counted ``phi_l``).
+    Returns (w1, w2): int16 speed words, clipped to +-word_max (counted ``w1``/``w2``).
+    Never raises for integer inputs.
+    """
+    # ---- inputs
+    c = ssat32(phi_c_counts)
+    if c != phi_c_counts:
+        st.sat_phi_c += 1
+    l = clip_int(phi_l_counts, 0, k.enc_max)
+    if l != phi_l_counts:
+        st.sat_phi_l += 1
+    # ---- position error and PI (theta exact; v uses the integrator before its update)
+    theta = wrap_diff_counts(c, l, k.bits)
+    x = rshift_rnd_q63(st.x_acc, k.x_to_a)                    # A, |x| <= x_max: fits q31
+    ta = shift_q31(theta, k.frac)                              # A, exact by the choice of frac
+    v = add_q31(ta, x)
+    if v != ta + x:
+        st.sat_v += 1
+    xa = add_sat_q63(st.x_acc, mul_q31_q63(k.ki_q, theta))
+    xc = clip_int(xa, -k.x_max_q, k.x_max_q)
+    if xc != xa:
+        st.sat_x += 1
+    st.x_acc = xc
+    # ---- BCD
+    mode = k.mode
+    if mode == COMP_CROSS:
+        p = v if v > 0 else 0
+        n = v if v < 0 else 0
+        y1, es, as_ = lag_step_q31(st.lag1, k.a1_q, k.a1_shift, n)
+        st.sat_e1 += es
+        st.sat_acc1 += as_
+        y2, es, as_ = lag_step_q31(st.lag2, k.a2_q, k.a2_shift, p)
+        st.sat_e2 += es
+        st.sat_acc2 += as_
+        th1 = add_q31(p, y1)
+        th2 = add_q31(n, y2)
+        st.sat_th1 += th1 != p + y1
+        st.sat_th2 += th2 != n + y2
+    elif mode == COMP_BIAS:
+        th1 = add_q31(v, k.delta_q)
+        th2 = sub_q31(v, k.delta_q)
+        st.sat_th1 += th1 != v + k.delta_q
+        st.sat_th2 += th2 != v - k.delta_q
+    else:
+        th1 = th2 = v
+    # ---- output scaling
+    w1, s1 = _word(k.gain_q, k.gain_shift, th1, k.word_max)
+    w2, s2 = _word(k.gain_q, k.gain_shift, th2, k.word_max)
+    st.sat_w1 += s1
+    st.sat_w2 += s2
+    st.theta, st.v, st.th1, st.th2, st.w1, st.w2 = theta, v, th1, th2, w1, w2
+    st.n_steps += 1
+    return w1, w2
+
+
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS) == (0, 1, 2)
+assert INT64_MAX > 0 and INT32_MIN < 0
