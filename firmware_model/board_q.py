@@ -45,7 +45,7 @@ COUNTERS = ("phi_c", "phi_l", "v", "x", "e1", "e2", "acc1", "acc2", "th1", "th2"
 
 
 # ======================================================================== compile (floats)
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class BoardCoeffs:
     """Integer coefficients and formats of the board (the firmware's ``const`` block).
 

@@ -30,6 +30,8 @@ purpose carry a different name (``mult_rnd_q31``: rounded, not truncated, produc
 from __future__ import annotations
 
 # ----------------------------------------------------------------- widths
+# (the hot helpers below spell these limits as literals: a global lookup per comparison
+#  would double their cost in CPython; tests check the literals against these names)
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
 INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
@@ -58,11 +60,7 @@ def ssat(x: int, bits: int) -> int:
 
 def ssat32(x: int) -> int:
     """Saturate any integer to q31 [-2^31, 2^31-1]. Never raises."""
-    if x > INT32_MAX:
-        return INT32_MAX
-    if x < INT32_MIN:
-        return INT32_MIN
-    return x
+    return 2147483647 if x > 2147483647 else (-2147483648 if x < -2147483648 else x)
 
 
 def ssat64(x: int) -> int:
@@ -95,16 +93,18 @@ def clip_int(x: int, lo: int, hi: int) -> int:
 # ----------------------------------------------------------------- CMSIS-DSP q31 (bit-exact)
 def add_q31(a: int, b: int) -> int:
     """``arm_add_q31``: saturating add, __QADD. Operands q31 (raises otherwise); result saturated to q31."""
-    _need(a, INT32_MIN, INT32_MAX, "add_q31")
-    _need(b, INT32_MIN, INT32_MAX, "add_q31")
-    return ssat32(a + b)
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
+        raise OverflowError(f"add_q31 operands {a}, {b} are not q31")
+    s = a + b
+    return 2147483647 if s > 2147483647 else (-2147483648 if s < -2147483648 else s)
 
 
 def sub_q31(a: int, b: int) -> int:
     """``arm_sub_q31``: saturating subtract, __QSUB. Operands q31 (raises otherwise); result saturated."""
-    _need(a, INT32_MIN, INT32_MAX, "sub_q31")
-    _need(b, INT32_MIN, INT32_MAX, "sub_q31")
-    return ssat32(a - b)
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
+        raise OverflowError(f"sub_q31 operands {a}, {b} are not q31")
+    s = a - b
+    return 2147483647 if s > 2147483647 else (-2147483648 if s < -2147483648 else s)
 
 
 def mult_q31(a: int, b: int) -> int:
@@ -126,9 +126,11 @@ def mult_rnd_q31(a: int, b: int) -> int:
 
 def shift_q31(a: int, n: int) -> int:
     """``arm_shift_q31``: n > 0 saturating shift left; n < 0 arithmetic shift right (floor, truncating)."""
-    _need(a, INT32_MIN, INT32_MAX, "shift_q31")
+    if not -2147483648 <= a <= 2147483647:
+        raise OverflowError(f"shift_q31 operand {a} is not q31")
     if n >= 0:
-        return ssat32(a << n)
+        s = a << n
+        return 2147483647 if s > 2147483647 else (-2147483648 if s < -2147483648 else s)
     return a >> (-n)
 
 
@@ -214,21 +216,18 @@ def negate_q15(a: int) -> int:
 # ----------------------------------------------------------------- q63 (products, accumulators)
 def mul_q31_q63(a: int, b: int) -> int:
     """``(int64_t)a * b``: exact product of two q31 in q63 (|result| <= 2^62). Raises if an operand is not q31."""
-    if a < INT32_MIN or a > INT32_MAX or b < INT32_MIN or b > INT32_MAX:
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
         raise OverflowError(f"mul_q31_q63 operands {a}, {b} are not q31")
     return a * b
 
 
 def add_sat_q63(a: int, b: int) -> int:
     """q63 + q63 saturated to q63 (C: ``__builtin_add_overflow`` then clamp). Raises if an operand is not q63."""
-    if a < INT64_MIN or a > INT64_MAX or b < INT64_MIN or b > INT64_MAX:
+    if not (-9223372036854775808 <= a <= 9223372036854775807 and -9223372036854775808 <= b <= 9223372036854775807):
         raise OverflowError(f"add_sat_q63 operands {a}, {b} are not q63")
     s = a + b
-    if s > INT64_MAX:
-        return INT64_MAX
-    if s < INT64_MIN:
-        return INT64_MIN
-    return s
+    return 9223372036854775807 if s > 9223372036854775807 else (
+        -9223372036854775808 if s < -9223372036854775808 else s)
 
 
 def asr_q63(x: int, n: int) -> int:
@@ -249,7 +248,7 @@ def rshift_rnd_q63(x: int, n: int) -> int:
     overflow (``x + 2^(n-1)`` could).  Python ``round()`` (half to even) is
     deliberately not used.  Raises if x is not q63.
     """
-    if x < INT64_MIN or x > INT64_MAX:
+    if not -9223372036854775808 <= x <= 9223372036854775807:
         raise OverflowError(f"rshift_rnd_q63 operand {x} is not q63")
     return (x >> n) + ((x >> (n - 1)) & 1)
 
@@ -266,7 +265,7 @@ def wrap_diff_counts(a: int, b: int, bits: int) -> int:
     Python's ``&`` on a negative int is the two's complement of infinite width,
     which equals the uint32 result because 2^bits divides 2^32.  Never overflows.
     """
-    _need(a, INT32_MIN, INT32_MAX, "wrap_diff_counts")
-    _need(b, INT32_MIN, INT32_MAX, "wrap_diff_counts")
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
+        raise OverflowError(f"wrap_diff_counts operands {a}, {b} are not q31")
     h = 1 << (bits - 1)
     return ((a - b + h) & ((1 << bits) - 1)) - h

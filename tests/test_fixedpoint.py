@@ -172,3 +172,8 @@ def test_wrap_diff_counts_matches_exact_modular_arithmetic(bits):
         # the C recipe on uint32
         u = ((x - y) % (1 << 32) + h) % (1 << 32) & (m - 1)
         assert d == u - h
+
+
+def test_literal_limits_in_hot_helpers_equal_the_named_widths():
+    assert (fx.INT32_MIN, fx.INT32_MAX) == (-2147483648, 2147483647)
+    assert (fx.INT64_MIN, fx.INT64_MAX) == (-9223372036854775808, 9223372036854775807)
