@@ -15,8 +15,9 @@ Layers, bottom up (the full description and the decisions are in
    the round trip with it).  ``crc`` is **CRC-16/CCITT-FALSE** (poly 0x1021,
    init 0xFFFF, no reflection, xorout 0; check value 0x29B1 over ``b"123456789"``)
    computed over type, seq, ack and payload.
-3. **Message types** (:data:`MessageType`): the CAN frames of the bench
-   (feedback in, commands out, status, heartbeat) plus the link-local HELLO.
+3. **Message types** (:data:`MessageType`): the CAN frames that reach or
+   leave the board (feedback, setpoint, motor encoders, heartbeats in;
+   commands, status, heartbeat out) plus the link-local HELLO.
    The payload of a CAN-mirroring type is the CAN frame's data field, byte for
    byte: the layout (signal names, widths, order, scalings, alive counter,
    CRC-8) has ONE home, the DBC / :mod:`hil.protocol`; this module never
@@ -139,16 +140,103 @@ LINK_VERSION = 1
 
 
 class MessageType(enum.IntEnum):
-    """Frame types.  The CAN-mirroring ones carry a CAN data field verbatim.
+    """Frame types: one per CAN frame that crosses the board's link, plus HELLO.
 
-    Which DBC message each stands for is bound in :mod:`hil.serial_bridge`
-    (from :mod:`hil.protocol`), so this table holds no layout at all.
+    0x0_ travel host -> board (frames the board consumes), 0x1_ board -> host
+    (frames the board sends).  Each CAN-mirroring type carries that CAN frame's
+    data field verbatim; :data:`CAN_NAMES` binds it to its DBC message by NAME
+    and :class:`LinkMap` checks the binding against the DBC, so the layout
+    itself is never written down here.
     """
-    FEEDBACK = 0x01     # host -> board: plant feedback (encoder counts), one per control period
-    COMMAND = 0x02      # board -> host: speed references, one per feedback
-    STATUS = 0x03       # board -> host: board state / watchdog / error counters
-    HEARTBEAT = 0x04    # either way: alive when no cyclic traffic (host heartbeat / board heartbeat)
-    HELLO = 0x7F        # link-local: "(re)started"; payload = LINK_VERSION, role; resets seq tracking
+    FEEDBACK = 0x01         # PLANT_FEEDBACK: load encoder of cycle k (the board's input)
+    SETPOINT = 0x02         # HOST_SETPOINT: guidance phi_c
+    MOTOR = 0x03            # PLANT_MOTOR: motor encoders
+    HOST_HEARTBEAT = 0x04   # HOST_HEARTBEAT: run / stop
+    PLANT_HEARTBEAT = 0x05  # PLANT_HEARTBEAT
+    COMMAND = 0x11          # BOARD_COMMAND: speed words (the board's output)
+    STATUS = 0x12           # BOARD_STATUS: mode, state, counters
+    HEARTBEAT = 0x13        # BOARD_HEARTBEAT
+    HELLO = 0x7F            # link-local: "(re)started"; payload = LINK_VERSION, role; re-bases seq tracking
+
+
+#: DBC message carried by each CAN-mirroring type (names only: the layout lives in the DBC).
+CAN_NAMES: dict[MessageType, str] = {
+    MessageType.FEEDBACK: "PLANT_FEEDBACK",
+    MessageType.SETPOINT: "HOST_SETPOINT",
+    MessageType.MOTOR: "PLANT_MOTOR",
+    MessageType.HOST_HEARTBEAT: "HOST_HEARTBEAT",
+    MessageType.PLANT_HEARTBEAT: "PLANT_HEARTBEAT",
+    MessageType.COMMAND: "BOARD_COMMAND",
+    MessageType.STATUS: "BOARD_STATUS",
+    MessageType.HEARTBEAT: "BOARD_HEARTBEAT",
+}
+#: the DBC node the serial link leads to
+BOARD_NODE = "BOARD"
+DOWN, UP = "down", "up"       # host -> board, board -> host
+
+
+def _direction(mtype: int) -> str:
+    return DOWN if mtype < 0x10 else UP
+
+
+@dataclass(frozen=True)
+class LinkEntry:
+    """One CAN-mirroring message type bound to its DBC message."""
+    mtype: MessageType
+    name: str
+    frame_id: int
+    dlc: int
+    direction: str            # DOWN (host -> board) or UP (board -> host)
+
+
+class LinkMap:
+    """The binding of :data:`CAN_NAMES` to the DBC, checked both ways.
+
+    Refuses (ValueError) a binding whose DBC message is missing, whose
+    direction disagrees with the DBC (UP types must be sent by BOARD, DOWN
+    types received by it), and a DBC message the board sends or receives
+    that has no type: a frame added to the DBC cannot silently miss the link.
+    """
+
+    def __init__(self, proto=None):
+        if proto is None:
+            from .protocol import default_protocol
+            proto = default_protocol()
+        self.proto = proto
+        db = proto.db
+        self.by_type: dict[int, LinkEntry] = {}
+        self.by_id: dict[int, LinkEntry] = {}
+        board_msgs = set()
+        for m in db.messages:
+            rx = {r for sig in m.signals for r in sig.receivers}
+            if BOARD_NODE in m.senders or BOARD_NODE in rx:
+                board_msgs.add(m.name)
+        for mtype, name in CAN_NAMES.items():
+            try:
+                m = db.get_message_by_name(name)
+            except KeyError:
+                raise ValueError(f"serial type {mtype.name} names DBC message {name!r}, "
+                                 f"which the DBC does not have") from None
+            rx = {r for sig in m.signals for r in sig.receivers}
+            d = _direction(mtype)
+            if d == UP and BOARD_NODE not in m.senders:
+                raise ValueError(f"serial type {mtype.name} travels board -> host but the DBC says "
+                                 f"{name} is sent by {m.senders}")
+            if d == DOWN and (BOARD_NODE not in rx or BOARD_NODE in m.senders):
+                raise ValueError(f"serial type {mtype.name} travels host -> board but the DBC says "
+                                 f"{name} is sent by {m.senders} to {sorted(rx)}")
+            if m.length > MAX_PAYLOAD:
+                raise ValueError(f"DBC message {name} is {m.length} bytes, the link carries {MAX_PAYLOAD}")
+            e = LinkEntry(mtype, name, m.frame_id, m.length, d)
+            self.by_type[int(mtype)] = e
+            self.by_id[m.frame_id] = e
+        missing = board_msgs - set(CAN_NAMES.values())
+        if missing:
+            raise ValueError(f"DBC messages {sorted(missing)} are sent or received by {BOARD_NODE} "
+                             f"but have no serial message type (add them to CAN_NAMES)")
+
+    def entries(self, direction: str) -> list[LinkEntry]:
+        return [e for e in self.by_type.values() if e.direction == direction]
 
 
 #: link-local roles in the HELLO payload
@@ -343,16 +431,101 @@ WIRE_BUDGET = 0.5
 
 
 def cycle_wire_bytes(down_payloads: list[int], up_payloads: list[int]) -> tuple[int, int]:
-    """Wire bytes per control period (host->board, board->host) for the given frame payload lengths."""
+    """Wire bytes (host->board, board->host) of frames with the given payload lengths."""
     return sum(wire_len(n) for n in down_payloads), sum(wire_len(n) for n in up_payloads)
+
+
+@dataclass(frozen=True)
+class BaudBudget:
+    """What the lockstep cycle asks of the UART (see :func:`baud_budget`)."""
+    period_s: float
+    critical_down: int        # wire bytes of FEEDBACK
+    critical_up: int          # wire bytes of COMMAND
+    busiest_down: int         # wire bytes of every DOWN frame that can fall in one period
+    busiest_up: int           # wire bytes of every UP frame that can fall in one period
+    mean_down: float          # average wire bytes per period, host -> board
+    mean_up: float            # average wire bytes per period, board -> host
+    bits_per_byte: int
+    budget: float
+
+    @property
+    def required_critical(self) -> float:
+        """[bit/s]: FEEDBACK down + COMMAND up within ``budget`` * Ts."""
+        return (self.critical_down + self.critical_up) * self.bits_per_byte / (self.budget * self.period_s)
+
+    @property
+    def required_busiest(self) -> float:
+        """[bit/s]: the busiest period's frames, both ways in sequence, within one Ts."""
+        return (self.busiest_down + self.busiest_up) * self.bits_per_byte / self.period_s
+
+    @property
+    def required(self) -> float:
+        return max(self.required_critical, self.required_busiest)
+
+    @property
+    def baud(self) -> int:
+        """The smallest standard rate meeting :attr:`required`."""
+        return pick_baud(self.required)
+
+    def utilisation(self, baud: float) -> tuple[float, float]:
+        """Mean line load (down, up) at ``baud``, fraction of capacity."""
+        cap = baud / self.bits_per_byte * self.period_s
+        return self.mean_down / cap, self.mean_up / cap
+
+    def format(self, baud: float | None = None) -> str:
+        baud = baud or self.baud
+        ud, uu = self.utilisation(baud)
+        return (f"serial link budget at Ts = {self.period_s * 1e3:g} ms (8N1):\n"
+                f"  critical path FEEDBACK {self.critical_down} B + COMMAND {self.critical_up} B "
+                f"in {self.budget:.0%} of Ts -> {self.required_critical / 1e3:.0f} kbit/s\n"
+                f"  busiest period {self.busiest_down} B down + {self.busiest_up} B up in Ts "
+                f"-> {self.required_busiest / 1e3:.0f} kbit/s\n"
+                f"  required {self.required / 1e3:.0f} kbit/s; standard rate {self.baud} baud; "
+                f"at {baud:.0f} baud mean load {ud:.0%} down, {uu:.0%} up")
+
+
+def baud_budget(period_s: float, link: LinkMap | None = None, budget: float = WIRE_BUDGET,
+                bits_per_byte: int = BITS_PER_BYTE_8N1) -> BaudBudget:
+    """The UART rate the lockstep cycle of period ``period_s`` [s] needs, from the DBC schedule.
+
+    Two conditions, the larger wins:
+
+    * critical path: the board can only answer after FEEDBACK arrived, so
+      (B_FEEDBACK + B_COMMAND) * bits_per_byte / baud <= budget * Ts;
+    * busiest period: every frame that can fall into one period (cyclic frames
+      at their DBC cycle time, heartbeats once) may be queued ahead of the
+      critical pair, and the round trip must still close within the period:
+      (B_down,max + B_up,max) * bits_per_byte / baud <= Ts.
+
+    Frame sizes are :func:`wire_len` of the DBC lengths (COBS worst case, both delimiters).
+    """
+    link = link or LinkMap()
+    proto = link.proto
+    if period_s <= 0 or not 0 < budget <= 1:
+        raise ValueError(f"period must be > 0 and budget in (0, 1], got {period_s!r}, {budget!r}")
+    busiest = {DOWN: 0, UP: 0}
+    mean = {DOWN: 0.0, UP: 0.0}
+    for e in link.by_type.values():
+        spec = proto.spec(e.name)
+        n = wire_len(e.dlc)
+        busiest[e.direction] += n
+        if "HEARTBEAT" in e.name:          # wall-clock periodic (DBC cycle time in ms)
+            per_period = period_s / (spec.cycle_ms * 1e-3)
+        else:                              # every ``divider`` control periods
+            per_period = 1.0 / proto.divider(e.name)
+        mean[e.direction] += n * per_period
+    fb = link.by_type[MessageType.FEEDBACK]
+    cmd = link.by_type[MessageType.COMMAND]
+    return BaudBudget(period_s=period_s, critical_down=wire_len(fb.dlc), critical_up=wire_len(cmd.dlc),
+                      busiest_down=busiest[DOWN], busiest_up=busiest[UP], mean_down=mean[DOWN],
+                      mean_up=mean[UP], bits_per_byte=bits_per_byte, budget=budget)
 
 
 def required_baud(period_s: float, down_payloads: list[int], up_payloads: list[int],
                   budget: float = WIRE_BUDGET, bits_per_byte: int = BITS_PER_BYTE_8N1) -> float:
-    """Smallest baud rate [bit/s] at which one lockstep cycle fits the wire budget.
+    """[bit/s] at which the given frames, down then up, fit ``budget`` * ``period_s``.
 
-    In lockstep the feedback must travel down before the command can come back,
-    so the two transfers add:  (B_down + B_up) * bits_per_byte / baud <= budget * Ts.
+    (B_down + B_up) * bits_per_byte / baud <= budget * Ts.
     """
     if period_s <= 0 or not 0 < budget <= 1:
         raise ValueError(f"period must be > 0 and budget in (0, 1], got {period_s!r}, {budget!r}")

@@ -275,3 +275,92 @@ def test_required_baud_arithmetic():
         sl.pick_baud(10e6)
     with pytest.raises(ValueError):
         sl.required_baud(0, [8], [8])
+
+
+# ----------------------------------------------------------------------------- DBC binding + 1 kHz budget
+
+
+def _board_messages_from_dbc():
+    """(down, up) DBC messages of the board, read with cantools directly."""
+    import cantools
+    from hil.protocol import DBC_PATH
+    db = cantools.database.load_file(str(DBC_PATH))
+    down, up = [], []
+    for m in db.messages:
+        rx = {r for s in m.signals for r in s.receivers}
+        if "BOARD" in m.senders:
+            up.append(m)
+        elif "BOARD" in rx:
+            down.append(m)
+    return db, down, up
+
+
+def test_link_map_covers_exactly_the_boards_dbc_frames():
+    db, down, up = _board_messages_from_dbc()
+    link = sl.LinkMap()
+    assert {e.name for e in link.entries(sl.DOWN)} == {m.name for m in down}
+    assert {e.name for e in link.entries(sl.UP)} == {m.name for m in up}
+    for e in link.by_type.values():
+        m = db.get_message_by_name(e.name)
+        assert (e.frame_id, e.dlc) == (m.frame_id, m.length)
+        assert link.by_id[m.frame_id] is e
+
+
+def test_link_map_refuses_a_direction_that_disagrees_with_the_dbc():
+    import cantools
+    from hil.protocol import DBC_PATH, Protocol
+    text = DBC_PATH.read_text().replace("BO_ 272 BOARD_COMMAND: 7 BOARD", "BO_ 272 BOARD_COMMAND: 7 PLANT")
+    proto = Protocol(cantools.database.load_string(text, database_format="dbc"))
+    with pytest.raises(ValueError, match="COMMAND travels board -> host"):
+        sl.LinkMap(proto)
+
+
+def test_link_map_refuses_a_board_frame_without_a_type(monkeypatch):
+    names = dict(sl.CAN_NAMES)
+    del names[sl.MessageType.MOTOR]
+    monkeypatch.setattr(sl, "CAN_NAMES", names)
+    with pytest.raises(ValueError, match="PLANT_MOTOR"):
+        sl.LinkMap()
+
+
+def test_baud_budget_for_the_default_1khz_cycle():
+    """Hand count from the DBC lengths: wire = 1 + (3 + dlc + 2 + 1) + 1 for dlc < 249."""
+    from hil.params import Params
+    Ts = Params().controller.Ts
+    db, down, up = _board_messages_from_dbc()
+    wire = lambda m: 3 + m.length + 2 + 1 + 2                       # noqa: E731
+    fb, cmd = db.get_message_by_name("PLANT_FEEDBACK"), db.get_message_by_name("BOARD_COMMAND")
+    b = sl.baud_budget(Ts)
+    assert (b.critical_down, b.critical_up) == (wire(fb), wire(cmd)) == (14, 15)
+    assert (b.busiest_down, b.busiest_up) == (sum(map(wire, down)), sum(map(wire, up))) == (68, 43)
+    assert b.required_critical == pytest.approx((14 + 15) * 10 / (0.5 * Ts))
+    assert b.required_busiest == pytest.approx((68 + 43) * 10 / Ts)
+    assert b.baud == 1_500_000
+
+
+def test_the_1khz_cycle_fits_at_the_chosen_baud_and_not_one_rate_below():
+    """The busiest period, as real frames encoded by the protocol and the link, timed on a 8N1 line."""
+    from hil.params import Params
+    from hil.protocol import default_protocol
+    Ts = Params().controller.Ts
+    proto, link = default_protocol(), sl.LinkMap()
+    enc_down, enc_up = sl.FrameEncoder(), sl.FrameEncoder()
+    down = up = b""
+    for e in link.by_type.values():
+        spec = proto.spec(e.name)
+        page = min(p for p in spec.pages) if spec.multiplexed else 0
+        nvals = len(spec.pages[page if spec.multiplexed else None][1])
+        data = proto.pack(e.name, 5, page, (0,) * nvals)
+        assert len(data) == e.dlc
+        wire = (enc_down if e.direction == sl.DOWN else enc_up).encode(e.mtype, data)
+        if e.direction == sl.DOWN:
+            down += wire
+        else:
+            up += wire
+    b = sl.baud_budget(Ts)
+    assert len(down) <= b.busiest_down and len(up) <= b.busiest_up
+    line_time = lambda nbytes, baud: nbytes * 10 / baud            # noqa: E731
+    assert line_time(len(down) + len(up), b.baud) <= Ts
+    below = sl.STANDARD_BAUDS[sl.STANDARD_BAUDS.index(b.baud) - 1]
+    assert line_time(b.busiest_down + b.busiest_up, below) > Ts
+    assert all(u < 0.5 for u in b.utilisation(b.baud))
