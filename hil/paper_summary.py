@@ -8,6 +8,10 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def _fmt(x) -> str:
+    return "none found" if x is None else f"{x:.3g}"
+
+
 def _scen(results: dict, prefix: str) -> dict:
     return next(s for s in results["scenarios"] if s["name"].startswith(prefix))
 
@@ -78,13 +82,13 @@ def claims(results: dict) -> list[dict]:
         "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono,
         "Non-increasing within 0.5 percentage points between neighbouring sweep points.")
     add("Transition point T* = 0.65 s", "Sec. 5, Fig. 10",
-        f"T* = {s1['transition_T']} s (grid {s1['transition_T_grid']} s)",
+        f"T* = {_fmt(s1['transition_T'])} s (first sweep point with thrust: {_fmt(s1['transition_T_grid'])} s)",
         s1["transition_T"] is not None and abs(s1["transition_T"] - 0.65) <= 0.1,
-        "T* depends on the amplifiers' dynamics and the friction (the paper says so too); with the "
-        "calibrated defaults our transition comes where the lag's displacement first exceeds the "
-        "backlash's, which is earlier than the paper's 0.65 s when this row says not reproduced.")
+        "T* depends on the amplifiers' speed parameters (the paper says so too, Sec. 5) and on the friction; "
+        "the paper gives neither, so our calibrated defaults place T* where they place it. T* is the "
+        "smallest T with opposition fraction > 1 %, refined by bisection between sweep points.")
     add("Twice the backlash moves the transition point right", "Sec. 5",
-        f"T* = {s1['transition_T']} s -> {s2['transition_T']} s",
+        f"T* = {_fmt(s1['transition_T'])} s -> {_fmt(s2['transition_T'])} s",
         s1["transition_T"] is not None and (s2["transition_T"] is None or s2["transition_T"] > s1["transition_T"]))
     return out
 

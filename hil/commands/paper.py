@@ -6,6 +6,7 @@ import sys
 from tqdm import tqdm
 
 from ..paper import run_study
+from ..paper_summary import _fmt
 from ..params import Params
 
 
@@ -34,6 +35,6 @@ def run(args) -> int:
         bar.close()
     s = res["sweep"]
     print(f"wrote {args.out}/results.json, {args.out}/summary.md and figures "
-          f"({res['wall_time_s']:.1f} s); transition T* = {s['transition_T']} s "
-          f"(2x backlash: {res['sweep_2x_backlash']['transition_T']} s)")
+          f"({res['wall_time_s']:.1f} s); transition T* = {_fmt(s['transition_T'])} s "
+          f"(2x backlash: {_fmt(res['sweep_2x_backlash']['transition_T'])} s)")
     return 0
