@@ -14,6 +14,7 @@ import sys
 COMMANDS = [
     "hil.commands.simulate",
     "hil.commands.paper",
+    "hil.commands.equiv",
 ]
 
 
