@@ -285,9 +285,14 @@ def _sum_counters(total: dict, c: dict) -> None:
         total[k] = total.get(k, 0) + v
 
 
-def open_loop(params: Params, level: str = "default") -> dict:
-    """Run every open-loop stimulus through both boards and judge theta, v, w1, w2."""
-    coeffs, report = compile_params(params)
+def open_loop(params: Params, level: str = "default", coeffs: BoardCoeffs | None = None) -> dict:
+    """Run every open-loop stimulus through both boards and judge theta, v, w1, w2.
+
+    ``coeffs`` replaces the compiled coefficients (fault injection in tests); the
+    tolerances are always those of the correctly compiled design.
+    """
+    good, report = compile_params(params)
+    coeffs = coeffs or good
     stims = open_loop_stimuli(params, level)
     n_max = max(len(s.c) for s in stims)
     c_max = int(max(np.abs(s.c).max() for s in stims))
