@@ -1,0 +1,37 @@
+"""``backlash-hil vectors``: golden input/expected-output vectors of the integer board (for a C/MCU port)."""
+from __future__ import annotations
+
+from ..params import Params
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("vectors", help="write golden vectors of the integer board (CSV or JSON)",
+                       description="Runs the integer board model (none, bias and cross, each from init) over the "
+                                   "equivalence stimuli plus the half-turn tie and out-of-range encoder values, and "
+                                   "writes inputs, expected speed words, internal signals and states per step. The "
+                                   "format follows the file name (.csv or .json); see docs/fixed-point.md. "
+                                   "With --check FILE it replays a vectors file against the model instead.")
+    p.add_argument("--out", metavar="FILE", help="output file, .csv or .json")
+    p.add_argument("--check", metavar="FILE", help="replay FILE against the integer model; exit 1 on a mismatch")
+    p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
+    p.add_argument("--full", action="store_true", help="long stimuli (20000 steps each) instead of 1500")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .. import vectors as vx
+    if not args.out and not args.check:
+        raise ValueError("give --out FILE (write) or --check FILE (replay)")
+    if args.check:
+        bad = vx.replay(vx.read(args.check))
+        for line in bad:
+            print(line)
+        print(f"{args.check}: {'MISMATCH' if bad else 'all cases bit-exact'}")
+        return 1 if bad else 0
+    params = Params.load(args.params) if args.params else Params()
+    vec = vx.golden_vectors(params, "full" if args.full else "quick")
+    vx.write(vec, args.out)
+    n = sum(len(c["columns"]["phi_c"]) for b in vec["boards"] for c in b["cases"])
+    print(f"wrote {args.out}: {len(vec['boards'])} boards, "
+          f"{sum(len(b['cases']) for b in vec['boards'])} cases, {n} steps")
+    return 0
