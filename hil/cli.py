@@ -15,6 +15,7 @@ COMMANDS = [
     "hil.commands.simulate",
     "hil.commands.paper",
     "hil.commands.equiv",
+    "hil.commands.vectors",
 ]
 
 
