@@ -1,0 +1,218 @@
+"""Bus factory and the loopback transport of the bench.
+
+Nodes never construct a transport themselves: they get a ``can.BusABC`` from
+:func:`make_bus` (python-can's own configuration rules) or any object with
+python-can's ``send(msg)`` / ``recv(timeout)`` / ``shutdown()``, e.g. a
+fault-injecting wrapper or a serial transport (later issues).
+
+Configuration, the python-can way (later sources fill in what earlier ones leave open):
+
+1. explicit arguments / CLI flags ``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``,
+   ``--bus-kwargs k=v ...`` (python-can's :func:`can.cli.add_bus_arguments`);
+2. ``--can-config FILE`` (a python-can config file, section ``[default]`` or ``--can-context``);
+3. the environment ``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG``;
+4. python-can's config files (``~/can.conf``, ``/etc/can.conf``, ``~/.canrc``, ...).
+
+Loopback hub: this machine has no SocketCAN, so separate processes share a
+bus through python-can-remote's websocket server with a ``virtual`` bus
+behind it.  :func:`start_hub` runs ``python -m hil.transport hub`` which binds
+**127.0.0.1 only** (python-can-remote's own CLI defaults to 0.0.0.0; a bench
+must never listen on other interfaces).  Clients use
+``interface="remote", channel="ws://127.0.0.1:PORT/"``.
+"""
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import can
+
+LOOPBACK = "127.0.0.1"
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = None) -> None:
+    """Add python-can's bus options plus ``--can-config FILE`` and ``--can-context NAME``."""
+    from can.cli import add_bus_arguments as _add
+    _add(parser, prefix=prefix)
+    dest = f"{prefix}_" if prefix else ""
+    opt = f"--{prefix}-" if prefix else "--"
+    g = parser.add_argument_group("python-can configuration file")
+    g.add_argument(f"{opt}can-config", dest=f"{dest}can_config", metavar="FILE", default=None,
+                   help="python-can config file to read (default: python-can's own search: "
+                        "~/can.conf, /etc/can.conf, ~/.canrc, then CAN_* environment)")
+    g.add_argument(f"{opt}can-context", dest=f"{dest}can_context", metavar="NAME", default=None,
+                   help="section of the python-can config file (python-can 'context')")
+
+
+def bus_config_from_args(args: argparse.Namespace, *, prefix: str | None = None) -> dict:
+    """The explicit bus keyword arguments found on ``args`` (absent flags are left to python-can)."""
+    cfg: dict[str, Any] = {}
+    p = f"{prefix}_" if prefix else ""
+    for key in ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing", "can_filters"):
+        if hasattr(args, p + key):
+            cfg[key] = getattr(args, p + key)
+    if hasattr(args, p + "bus_kwargs"):
+        cfg.update(getattr(args, p + "bus_kwargs"))
+    cfg["_config_file"] = getattr(args, p + "can_config", None)
+    cfg["_context"] = getattr(args, p + "can_context", None)
+    return cfg
+
+
+def make_bus(interface: str | None = None, channel: Any = None, bitrate: int | None = None, *,
+             config_file: str | None = None, context: str | None = None, **kwargs: Any) -> can.BusABC:
+    """Open a python-can bus: ``can.Bus(interface=..., channel=..., bitrate=..., **kwargs)``.
+
+    Arguments left ``None`` come from ``config_file`` (if given) and then from
+    python-can's usual sources (CAN_* environment, config files).  A ``remote``
+    channel must point at a loopback address (see :func:`check_loopback_url`).
+    """
+    explicit = {k: v for k, v in dict(interface=interface, channel=channel, bitrate=bitrate).items()
+                if v is not None}
+    explicit.update(kwargs)
+    if config_file is not None:
+        if not os.path.isfile(config_file):
+            raise FileNotFoundError(f"python-can config file not found: {config_file}")
+        cfg = can.util.load_config(path=config_file, config=explicit, context=context)
+    elif context is not None:
+        cfg = can.util.load_config(config=explicit, context=context)
+    else:
+        cfg = can.util.load_config(config=explicit)
+    if cfg.get("interface") == "remote":
+        check_loopback_url(str(cfg.get("channel", "")))
+    if cfg.get("interface") == "udp_multicast":
+        raise ValueError("the udp_multicast interface sends to a multicast group; the bench does not use it "
+                         "(use the loopback hub: interface=remote, channel=ws://127.0.0.1:PORT/)")
+    return can.Bus(**cfg)
+
+
+def bus_from_args(args: argparse.Namespace, *, prefix: str | None = None, **overrides: Any) -> can.BusABC:
+    """:func:`make_bus` from the options :func:`add_bus_arguments` added."""
+    cfg = bus_config_from_args(args, prefix=prefix)
+    config_file = cfg.pop("_config_file")
+    context = cfg.pop("_context")
+    cfg.update({k: v for k, v in overrides.items() if v is not None})
+    return make_bus(config_file=config_file, context=context, **cfg)
+
+
+def describe_bus(bus) -> str:
+    return str(getattr(bus, "channel_info", None) or type(bus).__name__)
+
+
+def check_loopback_url(url: str) -> None:
+    """Refuse a remote-bus URL that is not on the loopback interface."""
+    rest = url.split("://", 1)[-1]
+    host = rest.split("/", 1)[0].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return
+    try:
+        ok = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"the bench only talks to a loopback hub (127.0.0.1), got {url!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# the loopback hub (python-can-remote server, bound to 127.0.0.1, virtual bus behind it)
+# ----------------------------------------------------------------------------------------------
+class Hub:
+    """A running hub subprocess; ``url`` is the channel for ``interface="remote"``."""
+
+    def __init__(self, proc: subprocess.Popen, url: str):
+        self.proc = proc
+        self.url = url
+
+    def bus(self, **kwargs) -> can.BusABC:
+        return make_bus(interface="remote", channel=self.url, **kwargs)
+
+    def close(self, timeout: float = 5.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout)
+        if self.proc.stdout:
+            self.proc.stdout.close()
+
+    def __enter__(self) -> "Hub":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def start_hub(port: int = 0, channel: str = "backlash-hil", timeout: float = 20.0,
+              log_path: str | None = None) -> Hub:
+    """Start ``python -m hil.transport hub`` on 127.0.0.1 and wait until it listens.
+
+    ``port=0`` lets the OS choose a free port (the hub reports it).
+    """
+    cmd = [sys.executable, "-m", "hil.transport", "hub", "--port", str(port), "--hub-channel", channel]
+    err = open(log_path, "w") if log_path else subprocess.DEVNULL
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+    if log_path:
+        err.close()
+    deadline = time.monotonic() + timeout
+    line = ""
+    result: list[str] = []
+
+    def _read():
+        result.append(proc.stdout.readline())
+    t = threading.Thread(target=_read, daemon=True)
+    t.start()
+    t.join(max(0.0, deadline - time.monotonic()))
+    if result:
+        line = result[0].strip()
+    if not line.startswith("LISTENING "):
+        proc.kill()
+        proc.wait()
+        raise RuntimeError(f"loopback hub did not start (got {line!r}); see {log_path or 'stderr'}")
+    return Hub(proc, line.split(" ", 1)[1])
+
+
+def serve_hub(port: int = 0, channel: str = "backlash-hil", host: str = LOOPBACK) -> None:
+    """Run python-can-remote's server on ``host`` (loopback only) with a virtual bus; blocks."""
+    if not ipaddress.ip_address(host).is_loopback:
+        raise ValueError(f"the hub binds loopback addresses only, got {host!r}")
+    import logging
+    from can_remote import RemoteServer
+    logging.basicConfig(level=logging.WARNING, format="hub %(levelname)s %(message)s")
+    server = RemoteServer(host, port, interface="virtual", channel=channel)
+    stop = threading.Event()
+
+    def _term(signum, frame):
+        stop.set()
+        threading.Thread(target=server.shutdown, daemon=True).start()
+    signal.signal(signal.SIGTERM, _term)
+    signal.signal(signal.SIGINT, _term)
+    print(f"LISTENING ws://{host}:{server.server_port}/", flush=True)
+    try:
+        server.serve_forever(poll_interval=0.1)
+    finally:
+        server.server_close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hil.transport",
+                                 description="Loopback CAN hub for the bench (python-can-remote server on "
+                                             "127.0.0.1 with a virtual bus behind it).")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    h = sub.add_parser("hub", help="serve a loopback hub until SIGINT/SIGTERM")
+    h.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
+    h.add_argument("--hub-channel", default="backlash-hil", help="name of the virtual bus behind the hub")
+    args = ap.parse_args(argv)
+    serve_hub(args.port, args.hub_channel)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
