@@ -33,8 +33,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
-from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_q31, add_sat_q63, clip_int,
-                         clip_sym, mul_q31_q63, rshift_rnd_q63, shift_q31, ssat32, sub_q31, wrap_diff_counts)
+from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_q31, clip_int, clip_sym,
+                         mac_q63, mul_shift_rnd_q63, rshift_rnd_q63, shift_q31, ssat32, sub_q31,
+                         wrap_diff_counts)
 
 #: largest fraction of the angle format A (more buys nothing: G * 2^-16 is far below a speed-word LSB)
 F_MAX = 16
@@ -262,35 +263,40 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
 
 # ======================================================================== state (integers)
 class LagStateQ:
-    """First-order lag y <- y + a (x - y): q63 accumulator ``acc`` = y * 2^shift, output ``y`` (q31)."""
-    __slots__ = ("acc", "y")
+    """First-order lag y <- y + a (x - y): q63 accumulator ``acc`` = y * 2^shift, output ``y`` (q31),
+    and its two saturation counters ``sat_e`` (x - y beyond q31) and ``sat_acc`` (acc beyond q63)."""
+    __slots__ = ("acc", "y", "sat_e", "sat_acc")
 
     def __init__(self) -> None:
-        self.acc = 0
-        self.y = 0
+        lag_init_q31(self)
 
 
 def lag_init_q31(s: LagStateQ) -> None:
-    """Reset a lag to rest (acc = y = 0)."""
+    """Reset a lag to rest (acc = y = 0) and clear its counters."""
     s.acc = 0
     s.y = 0
+    s.sat_e = 0
+    s.sat_acc = 0
 
 
-def lag_step_q31(s: LagStateQ, a_q: int, shift: int, x: int) -> tuple[int, int, int]:
+def lag_step_q31(s: LagStateQ, a_q: int, shift: int, x: int) -> int:
     """One lag step; x, a_q q31.  acc += a_q * (x - y) exactly (q63, saturating); y = rnd(acc >> shift).
 
-    Returns (y, e_saturated, acc_saturated) with the flags 0/1.  The increment is
-    exact (no rounding): the fixed point is y == x, so a constant input is
-    reached exactly from both sides (``y`` never overshoots its input, see
-    docs/fixed-point.md).  Never raises for q31 x.
+    The increment is exact (no rounding): the fixed point is y == x, so a constant
+    input is reached exactly from both sides and ``y`` never overshoots its input
+    (docs/fixed-point.md).  Saturations are counted in ``s``.  Never raises for q31 x.
     """
-    e = sub_q31(x, s.y)
-    e_sat = 1 if e != x - s.y else 0
-    acc = add_sat_q63(s.acc, mul_q31_q63(a_q, e))
-    acc_sat = 1 if acc != s.acc + a_q * e else 0
+    y = s.y
+    e = sub_q31(x, y)
+    if e != x - y:
+        s.sat_e += 1
+    acc = mac_q63(s.acc, a_q, e)
+    if acc == 9223372036854775807 or acc == -9223372036854775808:     # at a rail: did it saturate?
+        if acc != s.acc + a_q * e:
+            s.sat_acc += 1
     s.acc = acc
     s.y = y = ssat32(rshift_rnd_q63(acc, shift))
-    return y, e_sat, acc_sat
+    return y
 
 
 class BoardStateQ:
@@ -298,14 +304,18 @@ class BoardStateQ:
 
     States: ``x_acc`` (q63 integrator, counts * 2^SX), ``lag1``/``lag2``.
     Last signals (for tests and traces): ``theta`` (counts), ``v``, ``th1``, ``th2`` (A), ``w1``, ``w2``.
-    Counters ``sat_<name>`` for name in :data:`COUNTERS`: how many samples saturated that signal.
+    Counters ``sat_<name>``: how many samples saturated that signal (``e1``, ``acc1``, ``e2``,
+    ``acc2`` live in the lags); :meth:`counters` returns all of :data:`COUNTERS` by name.
     """
-    __slots__ = ("x_acc", "lag1", "lag2", "theta", "v", "th1", "th2", "w1", "w2", "n_steps") + \
-        tuple("sat_" + c for c in COUNTERS)
+    __slots__ = ("x_acc", "lag1", "lag2", "theta", "v", "th1", "th2", "w1", "w2", "n_steps",
+                 "sat_phi_c", "sat_phi_l", "sat_v", "sat_x", "sat_th1", "sat_th2", "sat_w1", "sat_w2")
 
     def counters(self) -> dict:
         """The saturation counters by signal name."""
-        return {c: getattr(self, "sat_" + c) for c in COUNTERS}
+        return {"phi_c": self.sat_phi_c, "phi_l": self.sat_phi_l, "v": self.sat_v, "x": self.sat_x,
+                "e1": self.lag1.sat_e, "e2": self.lag2.sat_e, "acc1": self.lag1.sat_acc,
+                "acc2": self.lag2.sat_acc, "th1": self.sat_th1, "th2": self.sat_th2,
+                "w1": self.sat_w1, "w2": self.sat_w2}
 
 
 def board_init(coeffs: BoardCoeffs) -> BoardStateQ:
@@ -322,15 +332,7 @@ def board_reset(st: BoardStateQ) -> None:
     st.lag2 = LagStateQ()
     st.theta = st.v = st.th1 = st.th2 = st.w1 = st.w2 = 0
     st.n_steps = 0
-    for c in COUNTERS:
-        setattr(st, "sat_" + c, 0)
-
-
-def _word(gain_q: int, gain_shift: int, th: int, word_max: int) -> tuple[int, int]:
-    """Speed word = clip(rnd(gain_q * th >> gain_shift), +-word_max); th q31. Returns (word, clipped 0/1)."""
-    u = rshift_rnd_q63(mul_q31_q63(gain_q, th), gain_shift)
-    w = clip_sym(u, word_max)
-    return w, (1 if w != u else 0)
+    st.sat_phi_c = st.sat_phi_l = st.sat_v = st.sat_x = st.sat_th1 = st.sat_th2 = st.sat_w1 = st.sat_w2 = 0
 
 
 def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
@@ -349,13 +351,13 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     if l != phi_l_counts:
         st.sat_phi_l += 1
     # ---- position error and PI (theta exact; v uses the integrator before its update)
-    theta = wrap_diff_counts(c, l, k.bits)
+    theta = wrap_diff_counts(c, l, k.bits)                     # counts, [-2^(b-1), 2^(b-1))
     x = rshift_rnd_q63(st.x_acc, k.x_to_a)                    # A, |x| <= x_max: fits q31
     ta = shift_q31(theta, k.frac)                              # A, exact by the choice of frac
     v = add_q31(ta, x)
     if v != ta + x:
         st.sat_v += 1
-    xa = add_sat_q63(st.x_acc, mul_q31_q63(k.ki_q, theta))
+    xa = mac_q63(st.x_acc, k.ki_q, theta)                      # |x_acc| + |ki_q theta| < 2^62 by compile
     xc = clip_int(xa, -k.x_max_q, k.x_max_q)
     if xc != xa:
         st.sat_x += 1
@@ -365,32 +367,43 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     if mode == COMP_CROSS:
         p = v if v > 0 else 0
         n = v if v < 0 else 0
-        y1, es, as_ = lag_step_q31(st.lag1, k.a1_q, k.a1_shift, n)
-        st.sat_e1 += es
-        st.sat_acc1 += as_
-        y2, es, as_ = lag_step_q31(st.lag2, k.a2_q, k.a2_shift, p)
-        st.sat_e2 += es
-        st.sat_acc2 += as_
+        y1 = lag_step_q31(st.lag1, k.a1_q, k.a1_shift, n)
+        y2 = lag_step_q31(st.lag2, k.a2_q, k.a2_shift, p)
         th1 = add_q31(p, y1)
+        if th1 != p + y1:
+            st.sat_th1 += 1
         th2 = add_q31(n, y2)
-        st.sat_th1 += th1 != p + y1
-        st.sat_th2 += th2 != n + y2
+        if th2 != n + y2:
+            st.sat_th2 += 1
     elif mode == COMP_BIAS:
-        th1 = add_q31(v, k.delta_q)
-        th2 = sub_q31(v, k.delta_q)
-        st.sat_th1 += th1 != v + k.delta_q
-        st.sat_th2 += th2 != v - k.delta_q
+        d = k.delta_q
+        th1 = add_q31(v, d)
+        if th1 != v + d:
+            st.sat_th1 += 1
+        th2 = sub_q31(v, d)
+        if th2 != v - d:
+            st.sat_th2 += 1
     else:
         th1 = th2 = v
-    # ---- output scaling
-    w1, s1 = _word(k.gain_q, k.gain_shift, th1, k.word_max)
-    w2, s2 = _word(k.gain_q, k.gain_shift, th2, k.word_max)
-    st.sat_w1 += s1
-    st.sat_w2 += s2
-    st.theta, st.v, st.th1, st.th2, st.w1, st.w2 = theta, v, th1, th2, w1, w2
+    # ---- output scaling: speed word = clip(rnd(G th), +-word_max)
+    wm = k.word_max
+    u1 = mul_shift_rnd_q63(k.gain_q, th1, k.gain_shift)
+    w1 = clip_sym(u1, wm)
+    if w1 != u1:
+        st.sat_w1 += 1
+    u2 = mul_shift_rnd_q63(k.gain_q, th2, k.gain_shift)
+    w2 = clip_sym(u2, wm)
+    if w2 != u2:
+        st.sat_w2 += 1
+    st.theta = theta
+    st.v = v
+    st.th1 = th1
+    st.th2 = th2
+    st.w1 = w1
+    st.w2 = w2
     st.n_steps += 1
     return w1, w2
 
 
 assert (COMP_NONE, COMP_BIAS, COMP_CROSS) == (0, 1, 2)
-assert INT64_MAX > 0 and INT32_MIN < 0
+assert INT64_MAX == 9223372036854775807 and INT32_MIN < 0

@@ -230,6 +230,32 @@ def add_sat_q63(a: int, b: int) -> int:
         -9223372036854775808 if s < -9223372036854775808 else s)
 
 
+def mac_q63(acc: int, a: int, b: int) -> int:
+    """Multiply-accumulate ``acc + (q63)a*b`` saturated to q63; a, b q31, acc q63 (raises otherwise).
+
+    C: ``int64_t p = (int64_t)a * b;`` then ``__builtin_add_overflow(acc, p, &r)`` and clamp
+    (the SMLAL instruction itself wraps: the port must check, or rely on the range analysis).
+    """
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647
+            and -9223372036854775808 <= acc <= 9223372036854775807):
+        raise OverflowError(f"mac_q63 operands {acc}, {a}, {b} are not q63, q31, q31")
+    s = acc + a * b
+    return 9223372036854775807 if s > 9223372036854775807 else (
+        -9223372036854775808 if s < -9223372036854775808 else s)
+
+
+def mul_shift_rnd_q63(a: int, b: int, n: int) -> int:
+    """Q multiply with rounding: ``rnd((q63)a*b >> n)`` for 1 <= n <= 62, round half up; a, b q31.
+
+    The result is exact in q63 (|a*b| <= 2^62, no saturation needed); the caller clips it
+    to its format.  Differs from ``arm_mult_q31`` (fixed n = 31, truncating, saturating).
+    """
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
+        raise OverflowError(f"mul_shift_rnd_q63 operands {a}, {b} are not q31")
+    p = a * b
+    return (p >> n) + ((p >> (n - 1)) & 1)
+
+
 def asr_q63(x: int, n: int) -> int:
     """Arithmetic shift right of a q63 by 0 <= n <= 63: floor(x / 2^n).
 

@@ -112,8 +112,8 @@ def test_lag_reaches_a_constant_input_exactly_from_both_sides(T, target):
         for x in (start, target):
             prev = None
             for i in range(40000 if T <= 0.2 else 400000):
-                y, es, acs = lag_step_q31(s, k.a1_q, k.a1_shift, x)
-                assert es == 0 and acs == 0
+                y = lag_step_q31(s, k.a1_q, k.a1_shift, x)
+                assert s.sat_e == 0 and s.sat_acc == 0
                 if prev is not None:             # monotone, never past the input
                     assert (prev <= y <= x) or (prev >= y >= x)
                 prev = y
@@ -122,7 +122,7 @@ def test_lag_reaches_a_constant_input_exactly_from_both_sides(T, target):
             assert y == x, (T, start, x, y)
         # and it stays there
         for _ in range(100):
-            assert lag_step_q31(s, k.a1_q, k.a1_shift, target)[0] == target
+            assert lag_step_q31(s, k.a1_q, k.a1_shift, target) == target
 
 
 def test_plain_shift_lag_would_stall_short_of_its_input():
@@ -133,7 +133,7 @@ def test_plain_shift_lag_would_stall_short_of_its_input():
     assert y == 0          # never moves: (200 - 0) >> 8 == 0
     s = LagStateQ()
     for _ in range(10000):
-        yq = lag_step_q31(s, 1, 8, x)[0]          # the same a = 2^-8 in the accumulator form
+        yq = lag_step_q31(s, 1, 8, x)          # the same a = 2^-8 in the accumulator form
     assert yq == x
 
 
@@ -215,7 +215,7 @@ def test_modes_cover_the_design_codes():
 
 # ------------------------------------------------------------------ the step path's imports and operators
 STEP_MODULES = ["firmware_model/fixedpoint.py", "firmware_model/board_q.py"]
-STEP_FUNCS = {"board_step", "board_init", "board_reset", "lag_step_q31", "lag_init_q31", "_word"}
+STEP_FUNCS = {"board_step", "board_init", "board_reset", "lag_step_q31", "lag_init_q31"}
 
 
 @pytest.mark.parametrize("path", STEP_MODULES)

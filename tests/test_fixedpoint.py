@@ -140,6 +140,20 @@ def test_asr_is_floor_not_truncation():
     assert int(-9 / 8) == -1  # what a C99 '/' would give: the port must not use '/' for this
 
 
+def test_mac_and_rounded_q_multiply():
+    assert fx.mac_q63(fx.INT64_MAX - 5, 3, 2) == fx.INT64_MAX
+    assert fx.mac_q63(fx.INT64_MIN + 1, fx.INT32_MAX, -2) == fx.INT64_MIN
+    assert fx.mac_q63(10, -3, 4) == -2
+    rng = np.random.default_rng(5)
+    for a, b in rng.integers(fx.INT32_MIN, fx.INT32_MAX, (500, 2), endpoint=True).tolist():
+        for n in (1, 31, 40):
+            assert fx.mul_shift_rnd_q63(a, b, n) == (2 * a * b + (1 << n)) // (1 << (n + 1))
+    with pytest.raises(OverflowError):
+        fx.mac_q63(0, 1 << 31, 1)
+    with pytest.raises(OverflowError):
+        fx.mul_shift_rnd_q63(-(1 << 31) - 1, 1, 3)
+
+
 def test_saturating_q63_add_and_exact_product():
     assert fx.add_sat_q63(fx.INT64_MAX, 1) == fx.INT64_MAX
     assert fx.add_sat_q63(fx.INT64_MIN, -1) == fx.INT64_MIN
