@@ -420,7 +420,10 @@ def run_equivalence(params: Params, level: str = "default", closed: bool = True)
         "open_loop": {"signals": {k: v.to_dict() for k, v in ol["signals"].items()},
                       "tolerance_terms": {k: v.terms for k, v in ol["spec"].items()},
                       "declared_ranges": ol["declared"], "counters": ol["counters"], "runs": ol["runs"]}}
-    ok = all(v.passed for v in ol["signals"].values())
+    from .range_analysis import analyse, summary
+    ra = summary(analyse(coeffs))
+    out["range_analysis"] = ra
+    ok = all(v.passed for v in ol["signals"].values()) and ra["ok"]
     if closed:
         n = {"quick": 2000, "default": 20000, "full": None}[level]
         cl = closed_loop(params, n)
@@ -457,6 +460,12 @@ def format_report(res: dict) -> str:
     for name, s in ol["signals"].items():
         L.append(sig_line(name, s))
     L.append("  saturation counters: " + ", ".join(f"{k}={v}" for k, v in ol["counters"].items()))
+    ra = res.get("range_analysis")
+    if ra:
+        L.append(f"range analysis (any int32 input): {len(ra['rows'])} operations, "
+                 f"{'all fit or saturate as designed' if ra['ok'] else 'UNHANDLED OVERFLOW'}; can exceed:")
+        for e in ra["exceeding"]:
+            L.append(f"    {e['op']:<32} -> {e['handled_by'] or 'NOT HANDLED'}")
     if "closed_loop" in res:
         cl = res["closed_loop"]
         L.append(f"closed loop ({cl['steps']} steps, each board on its own float plant):")

@@ -1,0 +1,115 @@
+"""Static range analysis of the integer board: interval propagation through every operation of ``board_step``.
+
+For the declared input ranges (guidance: any q31; load encoder: any q31, clipped
+to [0, 2^b - 1]) each operation's result interval is computed from its operands'
+intervals and checked against the width of its C type.  A row either *fits* or
+names the counter of the saturation that handles it.  States enter with their
+invariants:
+
+* integrator ``x_acc`` in [-x_max_q, x_max_q] (the clamp after every update);
+* lag outputs: y1 in [min(n), 0] and y2 in [0, max(p)].  Lemma (docs/fixed-point.md):
+  with the exact accumulation ``acc += a_q (x - y)``, ``y = rnd(acc >> s)`` and
+  0 < a_q <= 2^s, the output moves monotonically toward its input and never
+  passes it, so y stays within the hull of 0 and the inputs seen so far.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from firmware_model.board_q import BoardCoeffs
+from firmware_model.design import COMP_BIAS, COMP_CROSS
+from firmware_model.fixedpoint import INT16_MAX, INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN
+
+WIDTH = {"q31": (INT32_MIN, INT32_MAX), "q63": (INT64_MIN, INT64_MAX), "int16": (-INT16_MAX - 1, INT16_MAX)}
+
+
+@dataclass(frozen=True)
+class Row:
+    op: str            # the C expression
+    lo: int
+    hi: int
+    width: str         # q31 / q63 / int16 / "mod 2^32" (unsigned wrap by design)
+    handled: str = ""  # "" = must fit; else the saturation (and its counter) that handles an excess
+    bounds: tuple | None = None   # explicit limits when the width is not a C type
+
+    @property
+    def fits(self) -> bool:
+        lo, hi = self.bounds or WIDTH[self.width]
+        return lo <= self.lo and self.hi <= hi
+
+    @property
+    def ok(self) -> bool:
+        return self.fits or bool(self.handled)
+
+    def line(self) -> str:
+        st = "fits" if self.fits else (f"EXCEEDS -> {self.handled}" if self.handled else "OVERFLOW")
+        return f"{self.op:<34} [{self.lo}, {self.hi}]  {self.width:<8} {st}"
+
+
+def _mul(a, b):
+    ps = [a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]]
+    return min(ps), max(ps)
+
+
+def _rnd(x, n):
+    return (x >> n) + ((x >> (n - 1)) & 1)
+
+
+def analyse(k: BoardCoeffs, phi_c=(INT32_MIN, INT32_MAX), phi_l=(INT32_MIN, INT32_MAX)) -> list[Row]:
+    """Interval of every intermediate of board_step for the declared input ranges."""
+    rows: list[Row] = []
+
+    def row(op, iv, width, handled="", bounds=None):
+        rows.append(Row(op, int(iv[0]), int(iv[1]), width, handled, bounds))
+        return iv
+    b, F = k.bits, k.frac
+    h = 1 << (b - 1)
+    row("phi_c (input)", phi_c, "q31", "ssat32, counter phi_c")
+    c = (max(phi_c[0], INT32_MIN), min(phi_c[1], INT32_MAX))
+    row("phi_l (input) vs [0, 2^b-1]", phi_l, f"[0,2^{b}-1]", "clip to [0, 2^b-1], counter phi_l",
+        (0, k.enc_max))
+    l = (max(min(phi_l[0], k.enc_max), 0), min(max(phi_l[1], 0), k.enc_max))
+    row("(uint32)c - (uint32)l + h", (c[0] - l[1] + h, c[1] - l[0] + h), "uint32",
+        "unsigned wrap by design (exact mod 2^b, 2^b | 2^32)", (INT32_MIN, INT32_MAX))
+    theta = row("theta = (... & mask) - h", (-h, h - 1), "q31")
+    xacc = row("x_acc (state, clamped)", (-k.x_max_q, k.x_max_q), "q63")
+    x = row("x = rnd(x_acc >> (SX-F))", (_rnd(xacc[0], k.x_to_a), _rnd(xacc[1], k.x_to_a)), "q31")
+    ta = row("theta << F", (theta[0] << F, theta[1] << F), "q31", "shift_q31 saturates, counter v")
+    v = row("v = theta<<F + x", (ta[0] + x[0], ta[1] + x[1]), "q31", "add_q31 saturates, counter v")
+    v = (max(v[0], INT32_MIN), min(v[1], INT32_MAX))
+    pr = row("ki_q * theta", _mul((k.ki_q, k.ki_q), theta), "q63")
+    xs = row("x_acc + ki_q * theta", (xacc[0] + pr[0], xacc[1] + pr[1]), "q63", "mac_q63 saturates")
+    row("clamp to +-x_max_q", xs, "q63", "integrator clamp (anti-windup), counter x", (-k.x_max_q, k.x_max_q))
+    if k.mode == COMP_CROSS:
+        p = row("p = max(v, 0)", (0, max(v[1], 0)), "q31")
+        n = row("n = min(v, 0)", (min(v[0], 0), 0), "q31")
+        for i, (a_q, s, inp, yiv) in enumerate(((k.a1_q, k.a1_shift, n, (n[0], 0)),
+                                                (k.a2_q, k.a2_shift, p, (0, p[1]))), start=1):
+            y = row(f"y{i} (state, lemma)", yiv, "q31")
+            e = row(f"e{i} = in - y{i}", (inp[0] - y[1], inp[1] - y[0]), "q31", f"sub_q31 saturates, counter e{i}")
+            acc = row(f"acc{i} (state)", ((y[0] << s) - (1 << (s - 1)), (y[1] << s) + (1 << (s - 1))), "q63")
+            inc = row(f"a{i}_q * e{i}", _mul((a_q, a_q), e), "q63")
+            row(f"acc{i} + a{i}_q * e{i}", (acc[0] + inc[0], acc[1] + inc[1]), "q63",
+                f"mac_q63 saturates, counter acc{i}")
+        th1 = row("th1 = p + y1", (p[0] + n[0], p[1]), "q31", "add_q31 saturates, counter th1")
+        th2 = row("th2 = n + y2", (n[0], n[1] + p[1]), "q31", "add_q31 saturates, counter th2")
+    elif k.mode == COMP_BIAS:
+        th1 = row("th1 = v + delta", (v[0] + k.delta_q, v[1] + k.delta_q), "q31", "add_q31 saturates, counter th1")
+        th2 = row("th2 = v - delta", (v[0] - k.delta_q, v[1] - k.delta_q), "q31", "sub_q31 saturates, counter th2")
+    else:
+        th1 = th2 = v
+    for i, th in ((1, th1), (2, th2)):
+        th = (max(th[0], INT32_MIN), min(th[1], INT32_MAX))
+        g = row(f"gain_q * th{i}", _mul((k.gain_q, k.gain_q), th), "q63")
+        u = row(f"u{i} = rnd(gain_q*th{i} >> SG)", (_rnd(g[0], k.gain_shift), _rnd(g[1], k.gain_shift)), "int16",
+                f"clip to +-{k.word_max}, counter w{i}")
+        row(f"w{i} = clip(u{i})", (max(u[0], -k.word_max), min(u[1], k.word_max)), "int16")
+    return rows
+
+
+def summary(rows: list[Row]) -> dict:
+    """JSON-ready result: every row, which ones can exceed their width, and whether all are handled."""
+    return {"ok": all(r.ok for r in rows),
+            "exceeding": [{"op": r.op, "handled_by": r.handled} for r in rows if not r.fits],
+            "rows": [{"op": r.op, "lo": r.lo, "hi": r.hi, "width": r.width, "fits": r.fits,
+                      "handled_by": r.handled} for r in rows]}
