@@ -501,6 +501,7 @@ class BridgeStats:
     latency_board: LatencyStats = field(default_factory=LatencyStats)   # FEEDBACK to the UART -> COMMAND decoded
     latency_down: LatencyStats = field(default_factory=LatencyStats)    # CAN recv -> UART written
     latency_up: LatencyStats = field(default_factory=LatencyStats)      # UART frame decoded -> CAN sent
+    latency_cycle: LatencyStats = field(default_factory=LatencyStats)   # down(FEEDBACK k) + up(COMMAND k)
 
 
 class Bridge:
@@ -513,7 +514,9 @@ class Bridge:
 
     Latencies: ``latency_board`` = FEEDBACK of tag k written to the UART ->
     COMMAND with tag k decoded (board + link round trip); ``latency_down`` /
-    ``latency_up`` = the bridge's own forwarding time per frame.
+    ``latency_up`` = the bridge's own forwarding time per frame;
+    ``latency_cycle`` = what the bridge adds to one lockstep cycle: forwarding
+    FEEDBACK k down plus forwarding COMMAND k up.
     ``silence_s``: the board counts as silent after this long without a frame
     while feedback flows (logged, counted in ``board_silences``).
     """
@@ -528,6 +531,8 @@ class Bridge:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._fb_sent: dict[int, float] = {}             # FEEDBACK tag -> time written
+        self._fb_fwd: dict[int, tuple] = {}              # tag -> (0 down | 1 up, forwarding time) half done
+        self._cycle_lock = threading.Lock()
         self._board_seen = False
         self._last_up = time.perf_counter()
         self._last_down_fb = 0.0
@@ -593,6 +598,7 @@ class Bridge:
             st.down += 1
             st.latency_down.add(t1 - now)
             if is_fb:
+                self._cycle_part(data[1] >> 4, t1 - now, 0)
                 self._last_down_fb = t1
                 self._check_silence(t1)
 
@@ -619,7 +625,19 @@ class Bridge:
                 log.warning("bridge: CAN send failed: %s", e)
                 continue
             st.up += 1
-            st.latency_up.add(time.perf_counter() - t0)
+            dt = time.perf_counter() - t0
+            st.latency_up.add(dt)
+            if msg.arbitration_id == self._cmd_id and len(msg.data) >= 2:
+                self._cycle_part(msg.data[1] >> 4, dt, 1)       # CMD_Tag echoes FB_Tag
+
+    def _cycle_part(self, tag: int, dt: float, which: int) -> None:
+        """Join the down (0) and up (1) forwarding times of cycle ``tag``, whichever comes first."""
+        with self._cycle_lock:
+            part = self._fb_fwd.pop(tag, None)
+            if part is not None and part[0] != which:
+                self.stats.latency_cycle.add(part[1] + dt)
+            else:
+                self._fb_fwd[tag] = (which, dt)
 
     # ------------------------------------------------------------------ control
     def start(self) -> "Bridge":
@@ -648,7 +666,8 @@ class Bridge:
                 "can_send_errors": st.can_send_errors, "board_resets": st.board_resets,
                 "board_silences": st.board_silences, "board_silent": st.silent_since is not None,
                 "latency_board": st.latency_board.as_dict(), "latency_down": st.latency_down.as_dict(),
-                "latency_up": st.latency_up.as_dict(), "link": self.link.stats()}
+                "latency_up": st.latency_up.as_dict(), "latency_cycle": st.latency_cycle.as_dict(),
+                "link": self.link.stats()}
 
     def format_report(self) -> str:
         st = self.stats
@@ -665,4 +684,5 @@ class Bridge:
             f"  latency board round trip: {st.latency_board.format()}",
             f"  latency bridge down:      {st.latency_down.format()}",
             f"  latency bridge up:        {st.latency_up.format()}",
+            f"  bridge added per cycle:   {st.latency_cycle.format()}",
         ])

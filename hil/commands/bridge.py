@@ -1,0 +1,107 @@
+"""``backlash-hil bridge --serial URL``: relay between a CAN bus and a board's UART."""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    from ..transport import add_bus_arguments
+    p = sub.add_parser(
+        "bridge", help="relay between a CAN bus and a board on a UART (serial link protocol)",
+        description="Relays the board's CAN frames between a python-can bus and a serial port with the "
+                    "bench's serial link protocol (COBS + CRC-16, docs/serial-link.md), so the plant node "
+                    "and the harness run unchanged against a board on a UART. Reconnects when the port "
+                    "fails; prints link statistics and latencies at the end (SIGINT/SIGTERM) and every "
+                    "--report-every seconds.")
+    p.add_argument("--serial", required=True, metavar="URL",
+                   help="the board's port: /dev/ttyUSB0, socket://127.0.0.1:PORT, a pty path, loop://")
+    p.add_argument("--baud", type=int, default=None,
+                   help="UART rate [bit/s] (default: the smallest standard rate the link budget needs at "
+                        "the control period; see --budget)")
+    p.add_argument("--params", metavar="TOML", help="parameter file (the control period sets the budget)")
+    p.add_argument("--silence-ms", type=float, default=50.0,
+                   help="report the board silent after this long without a frame while feedback flows "
+                        "(default: 50)")
+    p.add_argument("--reconnect-ms", type=float, default=200.0,
+                   help="retry interval when the port is gone (default: 200)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--report-every", type=float, default=None, metavar="S",
+                   help="log the statistics every S seconds")
+    p.add_argument("--stats-json", metavar="FILE", help="write the final statistics as JSON")
+    p.add_argument("--log", metavar="FILE", help="also write the log to FILE")
+    p.add_argument("--budget", action="store_true", help="print the UART budget of the cycle and exit")
+    add_bus_arguments(p)
+    p.set_defaults(func=run)
+
+
+def setup_logging(log_file: str | None) -> None:
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if log_file:
+        handlers.append(logging.FileHandler(log_file))
+    logging.basicConfig(level=logging.INFO, handlers=handlers, force=True,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def run(args) -> int:
+    from .. import serial_link as sl
+    from ..params import Params
+    from ..serial_bridge import Bridge, SerialBus
+    from ..transport import bus_from_args
+
+    params = Params.load(args.params) if args.params else Params()
+    budget = sl.baud_budget(params.controller.Ts)
+    if args.budget:
+        print(budget.format(args.baud))
+        return 0
+    baud = args.baud or budget.baud
+    if baud <= 0:
+        raise ValueError(f"--baud must be > 0, got {baud}")
+    if baud < budget.required:
+        print(f"backlash-hil bridge: warning: {baud} baud is below the {budget.required:.0f} bit/s the "
+              f"cycle needs (see --budget)", file=sys.stderr)
+    for name in ("silence_ms", "reconnect_ms"):
+        if getattr(args, name) <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    setup_logging(args.log)
+    log = logging.getLogger("hil.bridge")
+
+    can_bus = bus_from_args(args)
+    link = SerialBus(args.serial, role="host", baudrate=baud, reconnect_s=args.reconnect_ms / 1e3, wait=True)
+    bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3)
+    stop = threading.Event()
+
+    def _term(signum, frame):
+        stop.set()
+    old = {s: signal.signal(s, _term) for s in (signal.SIGINT, signal.SIGTERM)}
+    print(f"bridge: {link.channel_info} <-> CAN {getattr(can_bus, 'channel_info', can_bus)}", flush=True)
+    t0 = time.monotonic()
+    bridge.start()
+    try:
+        next_report = t0 + args.report_every if args.report_every else None
+        while not stop.is_set():
+            now = time.monotonic()
+            if args.duration is not None and now - t0 >= args.duration:
+                break
+            if next_report is not None and now >= next_report:
+                log.info("statistics\n%s", bridge.format_report())
+                next_report += args.report_every
+            stop.wait(0.05)
+    finally:
+        bridge.stop()
+        report = bridge.report()
+        text = bridge.format_report()
+        link.shutdown()
+        can_bus.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    log.info("final statistics\n%s", text)
+    print(text, flush=True)
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(report, indent=2))
+    return 0
