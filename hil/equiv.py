@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from firmware_model.board_q import BoardCoeffs, CompileReport, board_init, board_step, compile_board
+from firmware_model.board_q import COUNTERS, BoardCoeffs, CompileReport, board_init, board_step, compile_board
 from firmware_model.design import COMP_BIAS, COMP_CROSS
 from firmware_model.reference import ReferenceController
 
@@ -314,6 +314,73 @@ def open_loop(params: Params, level: str = "default", coeffs: BoardCoeffs | None
                          "guidance_max_counts": c_max}}
 
 
+# ====================================================================== batch sweep (vectorised)
+def _ref_batch_kernel():
+    from numba import njit
+
+    from firmware_model import reference
+    step = njit(cache=True)(reference.controller_step)
+
+    @njit(cache=True)
+    def run(c, l_unw, lsb, wl, mode, ki_ts, x_max, delta, a1, a2, gain, w_max, w1, w2):
+        n, B = c.shape
+        for j in range(B):
+            x = 0.0
+            y1 = 0.0
+            y2 = 0.0
+            for i in range(n):
+                f1, f2, x, y1, y2, th, v = step(c[i, j] * lsb, l_unw[i, j] * lsb, x, y1, y2, mode, ki_ts,
+                                                x_max, delta, a1, a2, gain, w_max)
+                w1[i, j] = f1 / wl
+                w2[i, j] = f2 / wl
+    return run
+
+
+_REF_BATCH = None
+
+
+def sweep(params: Params, batch: int = 256, n_steps: int = 2000, seed: int = 7) -> dict:
+    """Many reversal-heavy random walks at once: the numpy batch path (bit-identical to the scalar
+    board, tests/test_board_q_vec.py) against the numba-compiled float reference step."""
+    global _REF_BATCH
+    from firmware_model.board_q_vec import batch_run
+    coeffs, report = compile_params(params)
+    bits = coeffs.bits
+    M, H = 1 << bits, 1 << (bits - 1)
+    rng = np.random.default_rng(seed)
+    flips = rng.random((n_steps, batch)) < 0.02
+    sign = np.where(np.cumsum(flips, axis=0) % 2 == 0, 1, -1)
+    scale = rng.choice([30, 300, 3000, 30000], batch)
+    th = np.clip(np.cumsum(sign * (rng.integers(0, 2 ** 20, (n_steps, batch)) % (scale + 1)), axis=0),
+                 -(H - 1), H - 1)
+    c = _int32_wrap(rng.integers(-2 ** 31, 2 ** 31, batch)[None, :] + np.cumsum(rng.integers(-50, 50, (n_steps, batch)),
+                                                                               axis=0))
+    l = (c - th) % M
+    t0 = time.perf_counter()
+    out = batch_run(coeffs, c, l)
+    t_int = time.perf_counter() - t0
+    th_int = ((c - l + H) % M) - H
+    if _REF_BATCH is None:
+        _REF_BATCH = _ref_batch_kernel()
+    rc = reference_for(params).coeffs
+    w1 = np.empty((n_steps, batch))
+    w2 = np.empty((n_steps, batch))
+    t0 = time.perf_counter()
+    _REF_BATCH(c.astype(np.float64), (c - th_int).astype(np.float64), params.interface.load_lsb_rad,
+               params.speed_word_lsb, *rc.as_tuple(), w1, w2)
+    t_flt = time.perf_counter() - t0
+    spec = tolerance_spec(coeffs, report, n_steps, int(np.abs(c).max()))
+    res = _new_results(spec, params, ("w1", "w2"))
+    t = np.arange(n_steps) * params.controller.Ts
+    for j in range(batch):
+        inputs = {"phi_c_counts": c[:, j], "phi_l_counts": l[:, j]}
+        res["w1"].add(f"sweep walk {j}", w1[:, j], out["w1"][:, j].astype(float), spec["w1"], t, inputs)
+        res["w2"].add(f"sweep walk {j}", w2[:, j], out["w2"][:, j].astype(float), spec["w2"], t, inputs)
+    cnt = {name: int(out["state"].counters[:, i].sum()) for i, name in enumerate(COUNTERS)}
+    return {"signals": res, "counters": cnt, "sample_steps": n_steps * batch,
+            "int_rate": n_steps * batch / t_int, "float_rate": n_steps * batch / t_flt}
+
+
 # ====================================================================== closed loop
 def _int_board_callable(params: Params, coeffs: BoardCoeffs):
     st = board_init(coeffs)
@@ -424,6 +491,13 @@ def run_equivalence(params: Params, level: str = "default", closed: bool = True)
     ra = summary(analyse(coeffs))
     out["range_analysis"] = ra
     ok = all(v.passed for v in ol["signals"].values()) and ra["ok"]
+    if level != "quick":
+        B, n = (256, 2000) if level == "default" else (4096, 5000)
+        sw = sweep(params, B, n)
+        out["sweep"] = {"batch": B, "steps": n, "signals": {k: v.to_dict() for k, v in sw["signals"].items()},
+                        "counters": sw["counters"], "int_sample_steps_per_s": sw["int_rate"],
+                        "float_sample_steps_per_s": sw["float_rate"]}
+        ok = ok and all(v.passed for v in sw["signals"].values())
     if closed:
         n = {"quick": 2000, "default": 20000, "full": None}[level]
         cl = closed_loop(params, n)
@@ -460,6 +534,14 @@ def format_report(res: dict) -> str:
     for name, s in ol["signals"].items():
         L.append(sig_line(name, s))
     L.append("  saturation counters: " + ", ".join(f"{k}={v}" for k, v in ol["counters"].items()))
+    sw = res.get("sweep")
+    if sw:
+        L.append(f"sweep: {sw['batch']} random walks x {sw['steps']} steps, batch path "
+                 f"{sw['int_sample_steps_per_s']:.3g} sample-steps/s, compiled float "
+                 f"{sw['float_sample_steps_per_s']:.3g} sample-steps/s")
+        for name, sres in sw["signals"].items():
+            L.append(sig_line(name, sres))
+        L.append("  saturation counters: " + ", ".join(f"{k}={v}" for k, v in sw["counters"].items()))
     ra = res.get("range_analysis")
     if ra:
         L.append(f"range analysis (any int32 input): {len(ra['rows'])} operations, "

@@ -88,3 +88,11 @@ def test_cli_json_and_exit_codes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(equiv, "compile_params", broken)
     assert main(["equiv", "--quick", "--open-loop-only", "--json", str(out)]) == 1
     assert json.loads(out.read_text())["pass"] is False
+
+
+def test_batch_sweep_against_the_compiled_reference():
+    sw = equiv.sweep(Params(), batch=64, n_steps=800)
+    assert sw["sample_steps"] == 64 * 800
+    for name, r in sw["signals"].items():
+        assert r.passed, r.to_dict()
+        assert r.max_err > 0.4                  # the comparison really ran on non-trivial outputs
