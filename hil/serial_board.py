@@ -183,7 +183,8 @@ def run_from_args(args, params: Params, **node_kwargs) -> int:
 def run_serial_in_process(params: Params, out_dir=".", *, clock: str = "lockstep", n_cycles: int | None = None,
                           lead: int = 4, record: bool = False, report: bool = False, baudrate: int | None = None,
                           status_every: int | None = None, silence_s: float = 0.05, plant_kwargs: dict | None = None,
-                          during=None, max_miss_rate: float = 1e-3, board_process: bool = False):
+                          during=None, max_miss_rate: float = 1e-3, board_process: bool = False,
+                          switch_interval: float = 5e-4):
     """plant node -> CAN -> bridge -> UART (pty) -> board -> UART -> bridge -> CAN -> plant, in threads.
 
     The same run as :func:`hil.harness.run_in_process` except that the board
@@ -193,6 +194,8 @@ def run_serial_in_process(params: Params, out_dir=".", *, clock: str = "lockstep
     thread alongside the run (fault scenarios: pause, reset, hang up).
     ``board_process=True`` runs the emulator as its own process
     (``python -m hil.serial_board``), as a real board would be: no shared GIL.
+    ``switch_interval`` [s]: the interpreter's thread switch interval during
+    the run (the same 0.5 ms as :func:`hil.harness.run_in_process` by default).
 
     Returns ``(BenchResult, bridge report dict, board stats dict)``.
     """
@@ -237,7 +240,7 @@ def run_serial_in_process(params: Params, out_dir=".", *, clock: str = "lockstep
     if during is not None:
         threads.append(threading.Thread(target=during, args=(board, bridge), name="during", daemon=True))
     old_si = sys.getswitchinterval()
-    sys.setswitchinterval(5e-4)
+    sys.setswitchinterval(switch_interval)
     board_stats: dict = {}
     try:
         bridge.start()

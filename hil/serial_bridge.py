@@ -302,6 +302,7 @@ class SerialBus(can.BusABC):
         self._lock = threading.Lock()          # guards port swaps and writes
         self._port = None
         self._read = None
+        self._wfd = None
         self._owns_port = port is None
         self._next_try = 0.0
         self._down_since: float | None = None
@@ -319,6 +320,8 @@ class SerialBus(can.BusABC):
         with self._lock:
             self._port = port
             self._read = _reader(port)
+            fd = port.fileno() if isinstance(port, PtyPort) else getattr(port, "fd", None)
+            self._wfd = fd if isinstance(fd, int) and not os.get_blocking(fd) else None
             self.connected = True
         self.port_stats.opens += 1
         self.decoder.reset_sequence()
@@ -349,7 +352,7 @@ class SerialBus(can.BusABC):
 
     def _lost(self, why: str) -> None:
         with self._lock:
-            port, self._port, self._read = self._port, None, None
+            port, self._port, self._read, self._wfd = self._port, None, None, None
             was = self.connected
             self.connected = False
         if was:
@@ -387,7 +390,15 @@ class SerialBus(can.BusABC):
                 st.tx_dropped += 1
                 return False
             try:
-                port.write(wire)
+                fd = self._wfd
+                n = 0
+                if fd is not None:                 # one syscall when the frame fits (it nearly always does)
+                    try:
+                        n = os.write(fd, wire)
+                    except BlockingIOError:
+                        n = 0
+                if n < len(wire):
+                    port.write(wire[n:])           # the port's own write: waits up to write_timeout
             except serial.SerialTimeoutException:
                 st.tx_timeouts += 1
                 st.tx_dropped += 1
@@ -458,7 +469,7 @@ class SerialBus(can.BusABC):
 
     def shutdown(self) -> None:
         with self._lock:
-            port, self._port, self._read = self._port, None, None
+            port, self._port, self._read, self._wfd = self._port, None, None, None
             self.connected = False
         if port is not None and self._owns_port:
             try:
