@@ -466,11 +466,15 @@ def closed_loop(params: Params, n_steps: int | None = None) -> dict:
                      "tol": tol, "envelope": env, "floor": floor, "worst": {"k": k, "t_s": float(t[k])},
                      "pass": bool(err[k] <= tol)}
     mets = {}
+    n_win = int(np.count_nonzero(mx.steady_window(tr_flt)))
+    floors = {"err_rms_mdeg": lsb * 180e3 / math.pi, "err_max_mdeg": lsb * 180e3 / math.pi,  # one count
+              "eta_el": 0.0, "opp_fraction": 1.0 / n_win}                                    # one sample
     for key in CL_METRICS:
         env = max(abs(e[key] - met_flt[key]) for e in met_env)
         d = abs(met_fix[key] - met_flt[key])
-        mets[key] = {"fixed": met_fix[key], "float": met_flt[key], "diff": d, "tol": env,
-                     "pass": bool(d <= env or d == 0.0)}
+        tol = env + floors[key]
+        mets[key] = {"fixed": met_fix[key], "float": met_flt[key], "diff": d, "tol": tol, "envelope": env,
+                     "floor": floors[key], "pass": bool(d <= tol)}
     return {"signals": res, "spec": spec, "counters": fixb.state.counters(), "trajectories": traj,
             "metrics": mets, "steps": n}
 
