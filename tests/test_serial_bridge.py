@@ -262,3 +262,20 @@ def test_bridge_counts_a_board_reset(bench):
     os.write(pty.fd, sl.DELIMITER + sl.FrameEncoder(seq=9).hello(sl.ROLE_BOARD))
     assert _cycle(plant, tx, 1) is not None
     assert bridge.stats.board_resets == 2
+
+
+def test_e2e_errors_cross_the_link_unchanged_and_the_board_counts_them(pair):
+    """The link does not judge the CAN payload: a bad CRC-8 or a wrong DLC reaches the node's receiver."""
+    from hil.protocol import Receiver
+    host, board, _ = pair
+    tx = Sender(P, ["PLANT_FEEDBACK"])
+    good = tx.pack("PLANT_FEEDBACK", 1, 42)
+    bad_crc = bytes([good[0] ^ 0x55]) + good[1:]
+    short = tx.pack("PLANT_FEEDBACK", 2, 43)[:5]
+    rx = Receiver(P, ["PLANT_FEEDBACK"])
+    for data in (good, bad_crc, short):
+        host.send(msg(P.ID_FEEDBACK, data))
+        m = board.recv(1.0)
+        assert bytes(m.data) == data and m.dlc == len(data)
+        rx.feed(m)
+    assert (rx.stats.accepted, rx.stats.bad_crc, rx.stats.bad_dlc) == (1, 1, 1)
