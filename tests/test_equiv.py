@@ -96,3 +96,14 @@ def test_batch_sweep_against_the_compiled_reference():
     for name, r in sw["signals"].items():
         assert r.passed, r.to_dict()
         assert r.max_err > 0.4                  # the comparison really ran on non-trivial outputs
+
+
+def test_closed_loop_detects_a_broken_board(monkeypatch):
+    real = equiv.compile_params
+
+    def broken(params):
+        k, r = real(params)
+        return dataclasses.replace(k, gain_q=k.gain_q + k.gain_q // 1000), r      # gain 0.1 % high
+    monkeypatch.setattr(equiv, "compile_params", broken)
+    res = equiv.closed_loop(Params(), 1500)
+    assert not all(r.passed for r in res["signals"].values())
