@@ -71,14 +71,19 @@ def run(args) -> int:
     setup_logging(args.log)
     log = logging.getLogger("hil.bridge")
 
-    can_bus = bus_from_args(args)
     link = SerialBus(args.serial, role="host", baudrate=baud, reconnect_s=args.reconnect_ms / 1e3, wait=True)
+    try:
+        can_bus = bus_from_args(args)
+    except BaseException:
+        link.shutdown()
+        raise
     bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3)
     stop = threading.Event()
 
     def _term(signum, frame):
         stop.set()
-    old = {s: signal.signal(s, _term) for s in (signal.SIGINT, signal.SIGTERM)}
+    in_main = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, _term) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
     print(f"bridge: {link.channel_info} <-> CAN {getattr(can_bus, 'channel_info', can_bus)}", flush=True)
     t0 = time.monotonic()
     bridge.start()
