@@ -16,6 +16,7 @@ COMMANDS = [
     "hil.commands.paper",
     "hil.commands.equiv",
     "hil.commands.vectors",
+    "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
 ]
 
 

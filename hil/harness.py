@@ -35,11 +35,10 @@ import can
 import numpy as np
 
 from firmware_model.board_q import board_init, board_step
-from firmware_model.reference import ReferenceController
 
 from . import protocol as P
-from .board_node import BoardNode, compile_for
-from .params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params
+from .board_node import BoardNode
+from .params import Params
 from .plant_node import PlantNode, _summary
 from .recorder import Recorder
 from .sim import SIGNALS, Trace, guidance_angles, guidance_counts, n_steps_for
@@ -64,6 +63,7 @@ class HostRecord:
     t_start: float = math.nan
     t_end: float = math.nan
     aborted: str | None = None
+    sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
     plant_state: int | None = None
     board_state: int | None = None
 
@@ -74,7 +74,8 @@ class Host:
     def __init__(self, bus, params: Params, n_cycles: int | None = None, *, recorder: Recorder | None = None,
                  lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
-                 guidance: np.ndarray | None = None):
+                 guidance: np.ndarray | None = None, clock: str = "lockstep"):
+        self.clock = clock
         if not 1 <= lead <= 7:
             raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
         self.bus = bus
@@ -143,6 +144,8 @@ class Host:
     def run(self) -> HostRecord:
         rec = HostRecord(n_cycles=self.n, setpoints=self.cc)
         self.wait_for_nodes(rec)
+        realtime = self.clock == "realtime"
+        Ts = self.params.controller.Ts
         n, lead = self.n, self.lead
         proto = self.proto
         ID_FB, ID_CMD, ID_PS = proto.ID_FEEDBACK, proto.ID_COMMAND, proto.ID_STATUS
@@ -192,6 +195,14 @@ class Host:
                 else:
                     k_fb += ((nib - k_fb) & 0xF) or 16
                 fb[k_fb] = (vals[0], msg.timestamp)
+                if realtime:
+                    # the plant runs on without us: never stream a setpoint for a cycle it has probably
+                    # passed (a tag 9..15 cycles behind the board would alias to 'ahead'); the board holds
+                    # the last one instead and says so in its command, which the shadow follows
+                    k_est = k_fb + int((time.time() - msg.timestamp) / Ts)
+                    if sp_next <= k_est:
+                        rec.sp_skipped += k_est + 1 - sp_next
+                        sp_next = k_est + 1
                 target = k_fb + 1 + lead
                 if target > n:
                     target = n
@@ -201,11 +212,10 @@ class Host:
                 if k_fb >= n or (last_cmd_k >= n - 1 and k_fb >= n - 1):
                     break                 # past the end, or the last command overtook its feedback
             elif fid == ID_CMD:
-                # signed tag distance: on a bus without a global order (python-can's virtual bus puts
-                # a frame into each receiver's queue in turn) the command of cycle k may overtake FB k
-                ref = k_fb if k_fb >= 0 else 0      # runs start at cycle 0
-                d = (nib - ref) & 0xF
-                k = ref + (d - 16 if d >= 8 else d)
+                # the board answers feedback frames in order, one command each: unwrap the tag on the
+                # command sequence itself (robust to a board lagging the plant, or a command overtaking
+                # its feedback on python-can's virtual bus, which puts a frame into each queue in turn)
+                k = last_cmd_k + (((nib - last_cmd_k) & 0xF) or 16)
                 cmd.append((k, vals[0], vals[1], vals[2], msg.timestamp))
                 last_cmd_k = k
                 if k >= n - 1 and k_fb >= n - 1:
@@ -279,27 +289,21 @@ def _signed_counts(c: int, bits: int) -> int:
     return c - (1 << bits) if c >= half else c
 
 
-def float_tolerance_words(params: Params):
-    """The equivalence tolerance between board words and the float reference, or None.
-
-    Taken from :mod:`hil.equiv` (the equivalence specification) when it provides
-    ``command_tolerance_words(params)``; None means the specification is not
-    available and the float comparison is reported but not judged.
-    """
-    try:
-        from . import equiv
-    except ImportError:
-        return None
-    fn = getattr(equiv, "command_tolerance_words", None)
-    return fn(params) if fn is not None else None
-
-
 def shadow_check(rec: HostRecord, params: Params) -> dict:
-    """Replay the integer model and the float reference on the inputs the board received."""
-    coeffs, _ = compile_for(params)
+    """Replay the integer model and the float reference on the inputs the board received.
+
+    The integer model must reproduce the board's words exactly.  The float
+    reference (:func:`hil.equiv.reference_for`, fed the load count unwrapped
+    with the board's theta as in :mod:`hil.equiv`) is judged per sample and
+    channel against the equivalence tolerance specification
+    :func:`hil.equiv.tolerance_spec` (tol = max(abs_tol, rel_tol |ref|) words).
+    """
+    from .equiv import compile_params, reference_for, tolerance_spec
+    coeffs, report = compile_params(params)
     st = board_init(coeffs)
-    omega_max = SPEED_WORD_MAX * params.plant.omega_rated / SPEED_WORD_FULLSCALE
-    ref = ReferenceController(params.controller, params.plant.gear_ratio, omega_max)
+    ref = reference_for(params)
+    bits = params.interface.load_encoder_bits
+    h, msk = 1 << (bits - 1), (1 << bits) - 1
     lsb_rad = params.interface.load_lsb_rad
     wlsb = params.speed_word_lsb
     cc = rec.setpoints
@@ -308,8 +312,6 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
     exact_mismatch = 0
     first_mismatch = None
     unverifiable = 0
-    dev_max = 0.0
-    devs = []
     held_count = 0
     last_k = -1
     gaps = 0
@@ -331,36 +333,54 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
         else:
             phi_c = cc[k] if k < len(cc) else held
             held = phi_c
-        s1, s2 = board_step(st, coeffs, phi_c, f[0])
-        r1, r2 = step_ref(phi_c * lsb_rad, f[0] * lsb_rad)
+        cl = f[0]
+        s1, s2 = board_step(st, coeffs, phi_c, cl)
+        th = ((phi_c - cl + h) & msk) - h
+        r1, r2 = step_ref(phi_c * lsb_rad, (phi_c - th) * lsb_rad)
         if (s1, s2) != (w1, w2):
             exact_mismatch += 1
             if first_mismatch is None:
                 first_mismatch = {"cycle": k, "board": [w1, w2], "integer_model": [s1, s2]}
-        d = max(abs(w1 - r1 / wlsb), abs(w2 - r2 / wlsb))
-        devs.append(d)
-        if d > dev_max:
-            dev_max = d
         ks.append(k)
         w1s.append(w1)
         w2s.append(w2)
         r1s.append(r1)
         r2s.append(r2)
-    n_expected = rec.n_cycles
-    tol = float_tolerance_words(params)
+    kk = np.asarray(ks, dtype=np.int64)
+    b1, b2 = np.asarray(w1s, dtype=float), np.asarray(w2s, dtype=float)
+    f1, f2 = np.asarray(r1s, dtype=float) / wlsb, np.asarray(r2s, dtype=float) / wlsb
+    c_max = int(max((abs(c) for c in cc), default=0))
+    spec = tolerance_spec(coeffs, report, max(rec.n_cycles, 1), c_max)
+    viol = 0
+    worst = 0.0
+    first_viol = None
+    dev_max = 0.0
+    for b_, f_, name in ((b1, f1, "w1"), (b2, f2, "w2")):
+        if len(b_) == 0:
+            continue
+        dev = np.abs(b_ - f_)
+        ratio = dev / spec[name].of(f_)
+        bad = ratio > 1.0
+        viol += int(np.sum(bad))
+        worst = max(worst, float(ratio.max()))
+        dev_max = max(dev_max, float(dev.max()))
+        if bad.any():
+            j = int(np.argmax(bad))
+            cand = {"cycle": int(kk[j]), "channel": name, "board": float(b_[j]), "reference": float(f_[j]),
+                    "tolerance": float(spec[name].of(f_[j:j + 1])[0])}
+            if first_viol is None or cand["cycle"] < first_viol["cycle"]:
+                first_viol = cand
     out = {
-        "commands": len(rec.cmd), "checked": len(ks), "expected": n_expected,
-        "missing_commands": max(0, n_expected - (last_k + 1)) + gaps,
+        "commands": len(rec.cmd), "checked": len(ks), "expected": rec.n_cycles,
+        "missing_commands": max(0, rec.n_cycles - (last_k + 1)) + gaps,
         "unverifiable": unverifiable,
         "setpoint_held": held_count,
         "integer_exact_mismatches": exact_mismatch, "first_mismatch": first_mismatch,
-        "float_dev_words_max": dev_max,
-        "float_dev_words_p99": float(np.percentile(devs, 99)) if devs else math.nan,
-        "float_tolerance_words": tol,
-        "float_violations": (int(np.sum(np.asarray(devs) > tol)) if (tol is not None and devs) else None),
+        "float_dev_words_max": dev_max, "float_worst_ratio": worst,
+        "float_tolerance": {n: {"abs_tol": spec[n].abs_tol, "rel_tol": spec[n].rel_tol} for n in ("w1", "w2")},
+        "float_violations": viol, "first_float_violation": first_viol,
     }
-    out["_series"] = {"k": np.asarray(ks), "w1": np.asarray(w1s), "w2": np.asarray(w2s),
-                      "r1": np.asarray(r1s), "r2": np.asarray(r2s)}
+    out["_series"] = {"k": kk, "w1": b1, "w2": b2, "r1": f1 * wlsb, "r2": f2 * wlsb}
     return out
 
 
@@ -468,14 +488,11 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
     check("board == integer model (bit-exact)", sh["integer_exact_mismatches"] == 0 and sh["checked"] > 0,
           f"{sh['integer_exact_mismatches']} mismatches in {sh['checked']} commands"
           + (f", first {sh['first_mismatch']}" if sh["first_mismatch"] else ""))
-    if sh["float_tolerance_words"] is None:
-        check("board ~ float reference", None,
-              f"max deviation {sh['float_dev_words_max']:.3f} words; tolerance specification "
-              f"(hil.equiv.command_tolerance_words) not available: not judged")
-    else:
-        check("board ~ float reference", sh["float_violations"] == 0,
-              f"{sh['float_violations']} commands beyond {sh['float_tolerance_words']} words "
-              f"(max {sh['float_dev_words_max']:.3f})")
+    tol = sh["float_tolerance"]
+    check("board ~ float reference (hil.equiv tolerance)", sh["float_violations"] == 0 and sh["checked"] > 0,
+          f"{sh['float_violations']} violations; max deviation {sh['float_dev_words_max']:.3f} words, "
+          f"worst ratio to tolerance {sh['float_worst_ratio']:.3f} (w1 abs_tol {tol['w1']['abs_tol']:.3f} words)"
+          + (f", first {sh['first_float_violation']}" if sh["first_float_violation"] else ""))
     errs = {node: {e: c.get(e, 0) for e in RX_ERRORS if c.get(e, 0)} for node, c in nodes.items()}
     check("no bad frames on the bus", not any(errs.values()),
           "none" if not any(errs.values()) else f"{errs}")
@@ -486,7 +503,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "pass": verdict, "clock": clock, "n_cycles": n, "checks": checks, "shadow": sh,
         "nodes": nodes, "bus_timing": timing, "plant_timing": plant_stats, "metrics": metrics,
         "bus_load": P.bus_load(Ts=params.controller.Ts).as_dict(),
-        "frames_recorded": rec.frames,
+        "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
         "params": params.to_dict(),
     }
     res["_series"] = series
@@ -532,7 +549,9 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
     buses = [can.Bus(interface=interface, channel=channel, **kw) for _ in range(3)]
     recorder = Recorder(out_dir / "bus") if record else None
     node_stop = threading.Event()
-    plant = PlantNode(buses[0], params, clock, status_every=status_every, runs=1, stop_event=node_stop)
+    # no busy-wait in threads: a spinning plant would hold the GIL the board needs
+    plant = PlantNode(buses[0], params, clock, status_every=status_every, runs=1, stop_event=node_stop,
+                      spin_s=0.0)
     board = BoardNode(buses[1], params, sync=(clock == "lockstep"), stop_event=node_stop, runs=1)
     errors: list[BaseException] = []
 
@@ -548,7 +567,7 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
     try:
         for t in threads:
             t.start()
-        host = Host(buses[2], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop)
+        host = Host(buses[2], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop, clock=clock)
         rec = host.run()
     finally:
         node_stop.set()
@@ -574,7 +593,7 @@ def run_attached(bus, params: Params, out_dir: str | Path = ".", *, clock: str =
     recorder = Recorder(out_dir / "bus") if record else None
     try:
         host = Host(bus, params, n_cycles, recorder=recorder, lead=lead, stop_event=stop_event,
-                    start_timeout=start_timeout)
+                    start_timeout=start_timeout, clock=clock)
         rec = host.run()
     except BaseException:
         if recorder is not None:

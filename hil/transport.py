@@ -194,6 +194,14 @@ def serve_hub(port: int = 0, channel: str = "backlash-hil", host: str = LOOPBACK
         threading.Thread(target=server.shutdown, daemon=True).start()
     signal.signal(signal.SIGTERM, _term)
     signal.signal(signal.SIGINT, _term)
+    parent = os.getppid()
+
+    def _watch_parent():          # never outlive the process that started the hub
+        while not stop.wait(0.5):
+            if os.getppid() != parent:
+                _term(None, None)
+                return
+    threading.Thread(target=_watch_parent, daemon=True).start()
     print(f"LISTENING ws://{host}:{server.server_port}/", flush=True)
     try:
         server.serve_forever(poll_interval=0.1)

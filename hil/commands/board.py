@@ -1,0 +1,43 @@
+"""``backlash-hil board``: the integer firmware model as a CAN node."""
+from __future__ import annotations
+
+from ..params import Params
+from ..recorder import graceful_signals
+from ..transport import add_bus_arguments, bus_from_args, describe_bus
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("board", help="run the integer firmware model as a CAN node",
+                       description="The board: answers every encoder feedback frame with an amplifier command "
+                                   "computed by the integer firmware model from the streamed guidance setpoint. "
+                                   "Bus configuration as in python-can: -i/--interface, -c/--channel, "
+                                   "-b/--bitrate, the CAN_INTERFACE/CAN_CHANNEL environment or a python-can "
+                                   "config file.")
+    add_bus_arguments(p)
+    p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
+    p.add_argument("--sync", action="store_true",
+                   help="wait for the setpoint of each cycle (lockstep benches) instead of holding the last one")
+    p.add_argument("--sync-timeout", type=float, default=0.5, metavar="S",
+                   help="--sync: hold the last setpoint after S seconds (default 0.5)")
+    p.add_argument("--runs", type=int, metavar="N", help="exit after N runs (default: until SIGINT/SIGTERM)")
+    p.add_argument("--idle-timeout", type=float, metavar="S", help="exit after S seconds without any frame")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..board_node import BoardNode
+    params = Params.load(args.params) if args.params else Params()
+    with graceful_signals() as stop:
+        bus = bus_from_args(args)
+        try:
+            node = BoardNode(bus, params, sync=args.sync, sync_timeout=args.sync_timeout, stop_event=stop,
+                             idle_timeout=args.idle_timeout, runs=args.runs)
+            print(f"board: compensator {params.controller.compensator} on {describe_bus(bus)}"
+                  f"{' (sync)' if args.sync else ''}", flush=True)
+            node.serve()
+        finally:
+            bus.shutdown()
+    s = node.stats()
+    print(f"board: {s['steps']} steps in the last run, setpoints missing {s['missing_sp']}, late {s['late_sp']}, "
+          f"rx dropped {node.rx.stats.dropped()}", flush=True)
+    return 0

@@ -1,0 +1,41 @@
+"""``backlash-hil demo``: plant, board and harness in one process on python-can's virtual bus."""
+from __future__ import annotations
+
+import sys
+import time
+
+from .. import protocol as P
+from ..recorder import graceful_signals
+from .run import add_scenario_arguments, report_and_exit, scenario_params
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="the whole bench in one process on the virtual CAN bus (no root, no kernel CAN)",
+                       description="Runs the plant, the board and the harness as threads of one process on "
+                                   "python-can's 'virtual' interface: no root, no kernel CAN. Writes the report "
+                                   "(report.json, summary.txt, plots.png) and the frame logs (bus.blf, bus.log) "
+                                   "to ./hil-demo (--out DIR to change); exit 0 on pass, 1 on fail.")
+    add_scenario_arguments(p)
+    p.add_argument("--out", default="hil-demo", metavar="DIR", help="output folder (default: ./hil-demo)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .. import harness
+    from ..sim import n_steps_for
+    params = scenario_params(args)
+    n = args.cycles if args.cycles is not None else n_steps_for(params)
+    print(P.bus_load(Ts=params.controller.Ts).format())
+    print(f"demo: {n} cycles ({n * params.controller.Ts:.1f} s simulated), {args.clock}, compensator "
+          f"{params.controller.compensator}, virtual bus in one process ...", flush=True)
+    t0 = time.perf_counter()
+    with graceful_signals() as stop:
+        try:
+            res = harness.run_in_process(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
+                                         record=not args.no_record, stop_event=stop,
+                                         max_miss_rate=args.max_miss_rate)
+        except harness.BenchError as e:
+            print(f"backlash-hil demo: {e}", file=sys.stderr)
+            return 2
+    print(f"demo: done in {time.perf_counter() - t0:.1f} s wall")
+    return report_and_exit(res, args.out)

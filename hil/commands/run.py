@@ -1,0 +1,86 @@
+"""``backlash-hil run``: the harness (stream guidance, record, shadow, metrics, report; exit 0 pass / 1 fail)."""
+from __future__ import annotations
+
+import sys
+
+from ..params import Params
+from ..recorder import graceful_signals
+from ..transport import add_bus_arguments, bus_from_args
+
+
+def add_scenario_arguments(p) -> None:
+    g = p.add_argument_group("scenario")
+    g.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
+    g.add_argument("--compensator", choices=("none", "bias", "cross", "ideal"), help="BCD variant")
+    g.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
+    g.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
+    g.add_argument("--backlash-deg", type=float, help="total backlash [deg]")
+    g.add_argument("--periods", type=float, help="run length in guidance periods")
+    g.add_argument("--cycles", type=int, metavar="N", help="run exactly N control cycles (overrides --periods)")
+    g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="plant clock (default: lockstep)")
+    g.add_argument("--lead", type=int, default=4, metavar="K", help="stream setpoints K cycles ahead (1..7, default 4)")
+    g.add_argument("--max-miss-rate", type=float, default=1e-3, metavar="R",
+                   help="realtime: largest deadline-miss rate that passes (default 0.001)")
+    g.add_argument("--no-record", action="store_true", help="do not write the BLF/candump logs")
+
+
+def scenario_params(args) -> Params:
+    p = Params.load(args.params) if args.params else Params()
+    ctrl = {k: v for k, v in (("compensator", args.compensator), ("delta_deg", args.delta_deg),
+                              ("T1", args.T), ("T2", args.T)) if v is not None}
+    plant = {"backlash_deg": args.backlash_deg} if args.backlash_deg is not None else {}
+    guid = {}
+    if args.periods is not None:
+        guid["periods"] = args.periods
+        if args.periods < p.guidance.steady_periods:
+            guid["steady_periods"] = args.periods / 2
+    return p.replace(controller=ctrl, plant=plant, guidance=guid)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="the harness: run the bench and judge the board (exit 0 pass, 1 fail)",
+                       description="Streams the guidance scenario, records every frame (BLF and candump .log), "
+                                   "shadows the integer model and the float reference on the board's inputs, "
+                                   "checks every command, computes the drive metrics from the plant status "
+                                   "frames and writes report.json, summary.txt and plots.png. By default it "
+                                   "starts a loopback hub (127.0.0.1) and the plant and board as subprocesses; "
+                                   "with --attach it drives nodes (or a real board) already on the bus given by "
+                                   "the python-can options.")
+    add_scenario_arguments(p)
+    p.add_argument("--attach", action="store_true",
+                   help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
+    p.add_argument("--out", default="hil-run", metavar="DIR", help="output folder (default: ./hil-run)")
+    add_bus_arguments(p)
+    p.set_defaults(func=run)
+
+
+def report_and_exit(res, out) -> int:
+    sys.stdout.write(open(res.files["summary"]).read() if "summary" in res.files else "")
+    print(f"report: {out}/report.json, {out}/summary.txt" + (f", {res.files['png']}" if "png" in res.files else ""))
+    if "blf" in res.files:
+        print(f"frames: {res.files['blf']}, {res.files['log']}")
+    return 0 if res.passed else 1
+
+
+def run(args) -> int:
+    from .. import harness
+    params = scenario_params(args)
+    with graceful_signals() as stop:
+        try:
+            if args.attach:
+                bus = bus_from_args(args)
+                try:
+                    res = harness.run_attached(bus, params, args.out, clock=args.clock, n_cycles=args.cycles,
+                                               lead=args.lead, record=not args.no_record, stop_event=stop,
+                                               max_miss_rate=args.max_miss_rate)
+                finally:
+                    bus.shutdown()
+            else:
+                res = harness.run_subprocesses(params, args.out, clock=args.clock, n_cycles=args.cycles,
+                                               lead=args.lead, record=not args.no_record, stop_event=stop,
+                                               max_miss_rate=args.max_miss_rate)
+        except harness.BenchError as e:
+            print(f"backlash-hil run: {e}", file=sys.stderr)
+            return 2
+    return report_and_exit(res, args.out)
