@@ -152,29 +152,42 @@ def add_serial_arguments(parser) -> None:
                    help="with --serial pty: also make the pty reachable as this symlink")
 
 
-def run_from_args(args, params: Params, **node_kwargs) -> int:
-    """Serve the board on ``args.serial`` until SIGINT / the node's end; prints the stats."""
+def run_from_args(args, params: Params, stop_event: threading.Event | None = None, **node_kwargs) -> int:
+    """Serve the board on ``args.serial`` until ``stop_event`` / SIGTERM / the node's end; prints the stats.
+
+    ``node_kwargs`` go to :class:`~hil.board_node.BoardNode` (``sync``, ``runs``, ``idle_timeout``, ...).
+    """
     import json
     import signal
-    board = SerialBoard(args.serial, params, baudrate=args.serial_baud,
+    board = SerialBoard(args.serial, params, baudrate=getattr(args, "serial_baud", None),
                         pty_link=getattr(args, "pty_link", None), **node_kwargs)
     print(f"board: serial {board.url} -> peer opens {board.peer_path} "
           f"({board.baudrate} baud)", flush=True)
-
-    def _term(signum, frame):
-        board._stop.set()
-    old = signal.signal(signal.SIGTERM, _term)
+    node = board._make_node()
+    watcher = None
+    if stop_event is not None:              # forward an outside stop (the CLI's signal handling)
+        def _watch():
+            while not node.stop_event.is_set():
+                if stop_event.wait(0.05):
+                    node.stop_event.set()
+        watcher = threading.Thread(target=_watch, daemon=True)
+        watcher.start()
+    in_main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, lambda signum, frame: node.stop_event.set()) if in_main else None
+    stats: dict = {}
     try:
-        stats = board.serve()
+        node.serve()
+        stats = node.stats()
     except KeyboardInterrupt:
-        stats = board.node.stats() if board.node else {}
+        stats = node.stats()
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if in_main:
+            signal.signal(signal.SIGTERM, old)
+        node.stop_event.set()
         link = board.bus.stats() if board.bus else {}
         board.close()
     print(json.dumps({"board": stats, "link": link}, default=str), flush=True)
     return 0
-
 
 
 # ============================================================================ the whole chain in one process
