@@ -539,20 +539,29 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
                    n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                    channel: str | None = None, status_every: int | None = None,
                    stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
-                   interface: str = "virtual", bus_kwargs: dict | None = None) -> BenchResult:
-    """All three nodes as threads of this process on one python-can bus (default ``virtual``)."""
+                   interface: str = "virtual", bus_kwargs: dict | None = None,
+                   bus_wrapper=None, board_factory=None) -> BenchResult:
+    """All three nodes as threads of this process on one python-can bus (default ``virtual``).
+
+    Hooks for fault injection: ``bus_wrapper(bus, role)`` may wrap each node's bus
+    (role "plant", "board" or "host") in anything with python-can's send/recv/shutdown;
+    ``board_factory(bus, params, **kw)`` replaces :class:`BoardNode` (a faulty board).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     channel = channel or f"backlash-hil-{os.getpid()}-{time.monotonic_ns()}"
     kw = dict(bus_kwargs or {})
     stop = stop_event or threading.Event()
     buses = [can.Bus(interface=interface, channel=channel, **kw) for _ in range(3)]
+    if bus_wrapper is not None:
+        buses = [bus_wrapper(b, role) for b, role in zip(buses, ("plant", "board", "host"))]
     recorder = Recorder(out_dir / "bus") if record else None
     node_stop = threading.Event()
     # no busy-wait in threads: a spinning plant would hold the GIL the board needs
     plant = PlantNode(buses[0], params, clock, status_every=status_every, runs=1, stop_event=node_stop,
                       spin_s=0.0)
-    board = BoardNode(buses[1], params, sync=(clock == "lockstep"), stop_event=node_stop, runs=1)
+    board = (board_factory or BoardNode)(buses[1], params, sync=(clock == "lockstep"), stop_event=node_stop,
+                                         runs=1)
     errors: list[BaseException] = []
 
     def _serve(node):

@@ -51,6 +51,8 @@ def add_parser(sub) -> None:
     p.add_argument("--attach", action="store_true",
                    help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
     p.add_argument("--out", default="hil-run", metavar="DIR", help="output folder (default: ./hil-run)")
+    p.add_argument("--start-timeout", type=float, default=20.0, metavar="S",
+                   help="--attach: wait S seconds for the plant and board heartbeats (default 20)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -73,7 +75,8 @@ def run(args) -> int:
                 try:
                     res = harness.run_attached(bus, params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
-                                               max_miss_rate=args.max_miss_rate)
+                                               max_miss_rate=args.max_miss_rate,
+                                               start_timeout=args.start_timeout)
                 finally:
                     bus.shutdown()
             else:
