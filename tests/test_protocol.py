@@ -20,10 +20,18 @@ def _cases():
 
 
 def _signal_raw_range(msg, sig_name):
+    """Raw values the DBC allows: the field width, narrowed by the signal's [min|max]."""
+    import math
     sig = msg.get_signal_by_name(sig_name)
     if sig.is_signed:
-        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
-    return 0, (1 << sig.length) - 1
+        lo, hi = -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    else:
+        lo, hi = 0, (1 << sig.length) - 1
+    if sig.minimum is not None:
+        lo = max(lo, math.ceil((sig.minimum - sig.offset) / sig.scale - 1e-9))
+    if sig.maximum is not None:
+        hi = min(hi, math.floor((sig.maximum - sig.offset) / sig.scale + 1e-9))
+    return lo, hi
 
 
 @pytest.mark.parametrize("name,page", list(_cases()))
