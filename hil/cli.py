@@ -17,6 +17,7 @@ COMMANDS = [
     "hil.commands.equiv",
     "hil.commands.vectors",
     "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
+    "hil.commands.bridge",
 ]
 
 

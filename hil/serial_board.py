@@ -172,7 +172,7 @@ def run_from_args(args, params: Params, stop_event: threading.Event | None = Non
                     node.stop_event.set()
         watcher = threading.Thread(target=_watch, daemon=True)
         watcher.start()
-    in_main = threading.current_thread() is threading.main_thread()
+    in_main = threading.current_thread() is threading.main_thread() and stop_event is None
     old = signal.signal(signal.SIGTERM, lambda signum, frame: node.stop_event.set()) if in_main else None
     stats: dict = {}
     try:

@@ -74,3 +74,54 @@ def test_bridge_command_relays_and_writes_statistics(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "50 frames down, 50 up" in out
     assert "final statistics" in (tmp_path / "bridge.log").read_text()
+
+
+def test_cli_registers_the_bridge():
+    from hil.cli import COMMANDS, build_parser
+    assert "hil.commands.bridge" in COMMANDS
+    args = build_parser().parse_args(["board", "--serial", "pty", "--pty-link", "/tmp/x"])
+    assert (args.serial, args.pty_link) == ("pty", "/tmp/x")
+
+
+def test_processes_plant_board_on_a_pty_bridge_and_harness(tmp_path):
+    """The user's chain, as separate processes: hub, `plant`, `board --serial pty`, `bridge`, `run --attach`."""
+    import subprocess
+    import sys
+    from hil.transport import start_hub
+    exe = [sys.executable, "-m", "hil.cli"]
+    tty = tmp_path / "board-tty"
+    procs = []
+    with start_hub(log_path=str(tmp_path / "hub.log")) as hub:
+        bus = ["-i", "remote", "-c", hub.url]
+        try:
+            procs.append(subprocess.Popen(exe + ["board", "--serial", "pty", "--pty-link", str(tty), "--sync",
+                                                 "--runs", "1", "--idle-timeout", "30"],
+                                          stdout=open(tmp_path / "board.out", "w"), stderr=subprocess.STDOUT))
+            procs.append(subprocess.Popen(exe + ["plant", *bus, "--runs", "1", "--idle-timeout", "30"],
+                                          stdout=open(tmp_path / "plant.out", "w"), stderr=subprocess.STDOUT))
+            t_end = time.monotonic() + 20
+            while not tty.exists() and time.monotonic() < t_end:
+                time.sleep(0.05)
+            procs.append(subprocess.Popen(exe + ["bridge", "--serial", str(tty), *bus, "--duration", "60",
+                                                 "--stats-json", str(tmp_path / "bridge.json")],
+                                          stdout=open(tmp_path / "bridge.out", "w"), stderr=subprocess.STDOUT))
+            run = subprocess.run(exe + ["run", "--attach", *bus, "--cycles", "1000", "--no-record",
+                                        "--out", str(tmp_path / "run")],
+                                 capture_output=True, text=True, timeout=120)
+            assert run.returncode == 0, run.stdout + run.stderr
+            assert "PASS" in run.stdout and "board == integer model (bit-exact)" in run.stdout
+            procs[2].send_signal(__import__("signal").SIGINT)        # the bridge: stop, final statistics
+            procs[2].wait(10)
+            rep = json.loads((tmp_path / "bridge.json").read_text())
+            assert rep["latency_board"]["n"] >= 1000 and rep["link"]["rx_crc_errors"] == 0
+            assert "frames down" in (tmp_path / "bridge.out").read_text()
+            procs[0].wait(10)
+            assert '"steps": 1000' in (tmp_path / "board.out").read_text()
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    try:
+                        p.wait(5)
+                    except subprocess.TimeoutExpired:
+                        p.kill()

@@ -14,6 +14,8 @@ def add_parser(sub) -> None:
                                    "-b/--bitrate, the CAN_INTERFACE/CAN_CHANNEL environment or a python-can "
                                    "config file.")
     add_bus_arguments(p)
+    from ..serial_board import add_serial_arguments
+    add_serial_arguments(p)
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--sync", action="store_true",
                    help="wait for the setpoint of each cycle (lockstep benches) instead of holding the last one")
@@ -28,6 +30,10 @@ def run(args) -> int:
     from ..board_node import BoardNode
     params = Params.load(args.params) if args.params else Params()
     with graceful_signals() as stop:
+        if args.serial:
+            from ..serial_board import run_from_args
+            return run_from_args(args, params, stop, sync=args.sync, sync_timeout=args.sync_timeout,
+                                 idle_timeout=args.idle_timeout, runs=args.runs)
         bus = bus_from_args(args)
         try:
             node = BoardNode(bus, params, sync=args.sync, sync_timeout=args.sync_timeout, stop_event=stop,

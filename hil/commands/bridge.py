@@ -19,7 +19,7 @@ def add_parser(sub) -> None:
                     "and the harness run unchanged against a board on a UART. Reconnects when the port "
                     "fails; prints link statistics and latencies at the end (SIGINT/SIGTERM) and every "
                     "--report-every seconds.")
-    p.add_argument("--serial", required=True, metavar="URL",
+    p.add_argument("--serial", metavar="URL",
                    help="the board's port: /dev/ttyUSB0, socket://127.0.0.1:PORT, a pty path, loop://")
     p.add_argument("--baud", type=int, default=None,
                    help="UART rate [bit/s] (default: the smallest standard rate the link budget needs at "
@@ -59,6 +59,8 @@ def run(args) -> int:
     if args.budget:
         print(budget.format(args.baud))
         return 0
+    if not args.serial:
+        raise ValueError("--serial URL is required (the board's port)")
     baud = args.baud or budget.baud
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
