@@ -9,7 +9,12 @@ Three set-ups, the same parameters and cycle count, run alternately ``--repeat``
 * ``serial``     the board behind the serial link: plant -> CAN -> bridge -> pty ->
                  board -> pty -> bridge -> CAN -> plant, board node in a thread
                  (:func:`hil.serial_board.run_serial_in_process`);
-* ``serial-proc`` the same with the board emulator as its own process (no shared GIL).
+* ``serial-proc`` the same with the board emulator as its own process (no shared GIL);
+* ``can-procs``  plant and board as processes on the loopback hub (python-can-remote,
+                 127.0.0.1), the harness here (:func:`hil.harness.run_subprocesses`);
+* ``serial-procs`` the user's serial set-up as processes: hub, ``backlash-hil plant``,
+                 ``backlash-hil board --serial pty``, ``backlash-hil bridge``, the harness
+                 attached to the hub.  Only here does the bridge have an interpreter to itself.
 
 Figures (from the harness's bus timestamps and the bridge's own clocks):
 cycles/s, the host-observed turnaround FEEDBACK -> COMMAND on the CAN bus,
@@ -40,11 +45,60 @@ def _turnaround(res) -> dict:
     return res.results["bus_timing"]["turnaround_us"]
 
 
+def serial_procs(params: Params, n: int, out: Path):
+    """hub + plant + board --serial pty + bridge as processes; the harness attached here."""
+    import signal
+    import subprocess
+    from hil.harness import run_attached
+    from hil.transport import make_bus, start_hub
+    out.mkdir(parents=True, exist_ok=True)
+    params.dump(out / "params.toml")
+    exe = [sys.executable, "-m", "hil.cli"]
+    tty, stats = out / "board-tty", out / "bridge.json"
+    procs = []
+    with start_hub(log_path=str(out / "hub.log")) as hub:
+        bus_opt = ["-i", "remote", "-c", hub.url]
+        common = ["--params", str(out / "params.toml"), "--runs", "1", "--idle-timeout", "60"]
+        try:
+            procs.append(subprocess.Popen(exe + ["board", "--serial", "pty", "--pty-link", str(tty), "--sync",
+                                                 *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(subprocess.Popen(exe + ["plant", *bus_opt, *common],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            t_end = time.monotonic() + 30
+            while not tty.exists() and time.monotonic() < t_end:
+                time.sleep(0.05)
+            bridge = subprocess.Popen(exe + ["bridge", "--serial", str(tty), *bus_opt, "--stats-json", str(stats)],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            procs.append(bridge)
+            bus = make_bus(interface="remote", channel=hub.url)
+            try:
+                res = run_attached(bus, params, out, n_cycles=n, record=False, report=False, start_timeout=60)
+            finally:
+                bus.shutdown()
+            bridge.send_signal(signal.SIGINT)
+            bridge.wait(20)
+            return res, json.loads(stats.read_text())
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    try:
+                        p.wait(5)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+
+
 def one(kind: str, params: Params, n: int, out: Path) -> dict:
     t0 = time.perf_counter()
     if kind == "can":
         res = run_in_process(params, out, n_cycles=n, record=False, report=False)
         bridge = None
+    elif kind == "can-procs":
+        from hil.harness import run_subprocesses
+        res = run_subprocesses(params, out, n_cycles=n, record=False, report=False)
+        bridge = None
+    elif kind == "serial-procs":
+        res, bridge = serial_procs(params, n, out)
     else:
         res, bridge, _ = run_serial_in_process(params, out, n_cycles=n, board_process=(kind == "serial-proc"))
     wall = time.perf_counter() - t0
@@ -55,7 +109,10 @@ def one(kind: str, params: Params, n: int, out: Path) -> dict:
         row["bridge_cycle_ms"] = bridge["latency_cycle"]
         row["board_round_trip_ms"] = bridge["latency_board"]
         row["link_errors"] = {k: bridge["link"][k] for k in ("rx_crc_errors", "rx_framing_errors",
-                                                             "rx_frames_lost", "tx_dropped")}
+                                                             "rx_frames_lost")}
+        # frames the bridge could not write (the board process ends right after its run: the host's
+        # final STOP heartbeats find no port); not errors of the run itself
+        row["tx_dropped"] = bridge["link"]["tx_dropped"]
     return row
 
 
@@ -63,7 +120,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--kinds", default="can,serial,serial-proc")
+    ap.add_argument("--kinds", default="can,serial,serial-proc,can-procs,serial-procs",
+                    help="comma-separated set-ups (default: all five)")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
     params = Params()
@@ -83,23 +141,26 @@ def main(argv=None) -> int:
                 if "bridge_cycle_ms" in row:
                     b = row["bridge_cycle_ms"]
                     extra = (f"  bridge/cycle mean {b['mean_ms']:.3f} p99 {b['p99_ms']:.3f} max {b['max_ms']:.2f} ms"
-                             f"  link errors {sum(row['link_errors'].values())}")
+                             f"  link errors {sum(row['link_errors'].values())}, dropped {row['tx_dropped']}")
                 print(f"  round {r} {kind:<11} {'PASS' if row['pass'] else 'FAIL'} "
                       f"{row['cycles_per_s']:7.0f} cycles/s  turnaround mean {ta['mean']:6.0f} "
                       f"p99 {ta['p99']:6.0f} us{extra}", flush=True)
     print("\nsummary (median over rounds):")
-    base = None
+    bases: dict = {}
     for kind in kinds:
         rs = [r for r in rows if r["kind"] == kind]
         cps = statistics.median(r["cycles_per_s"] for r in rs)
         mean = statistics.median(r["turnaround_us"]["mean"] for r in rs)
         p99 = statistics.median(r["turnaround_us"]["p99"] for r in rs)
         line = f"  {kind:<11} {cps:7.0f} cycles/s  turnaround mean {mean:6.0f} us  p99 {p99:6.0f} us"
-        if kind == "can":
-            base = (mean, p99)
-        elif base is not None:
-            line += f"  (+{mean - base[0]:.0f} us mean, +{p99 - base[1]:.0f} us p99 over CAN alone)"
-        if kind != "can":
+        if kind in ("can", "can-procs"):
+            bases[kind] = (mean, p99)
+        else:
+            ref = "can-procs" if kind == "serial-procs" else "can"
+            if ref in bases:
+                b0 = bases[ref]
+                line += f"  (+{mean - b0[0]:.0f} us mean, +{p99 - b0[1]:.0f} us p99 over {ref})"
+        if "bridge_cycle_ms" in rs[0]:
             bp99 = statistics.median(r["bridge_cycle_ms"]["p99_ms"] for r in rs)
             bmean = statistics.median(r["bridge_cycle_ms"]["mean_ms"] for r in rs)
             line += f"\n  {'':<11} bridge added per cycle: mean {bmean:.3f} ms, p99 {bp99:.3f} ms (goal < 0.3 ms)"
