@@ -46,7 +46,7 @@ class BoardNode:
 
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
-                 idle_timeout: float | None = None, runs: int | None = None):
+                 idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None):
         self.bus = bus
         self.params = params
         self.proto = proto or P.default_protocol()
@@ -54,6 +54,7 @@ class BoardNode:
         self.sync_timeout = float(sync_timeout)
         self.stop_event = stop_event or threading.Event()
         self.idle_timeout = idle_timeout
+        self.rt_priority = rt_priority
         self.runs = runs
         self.coeffs, self.compile_report = compile_for(params)
         self.mode = compensator_code(params.controller.compensator)
@@ -195,6 +196,8 @@ class BoardNode:
 
     # ------------------------------------------------------------------ serving
     def serve(self) -> None:
+        from .transport import set_rt_priority
+        set_rt_priority(self.rt_priority)
         recv = self.bus.recv
         on_frame = self.on_frame
         self._heartbeat(force=True)

@@ -540,7 +540,7 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
                    channel: str | None = None, status_every: int | None = None,
                    stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                    interface: str = "virtual", bus_kwargs: dict | None = None,
-                   bus_wrapper=None, board_factory=None) -> BenchResult:
+                   bus_wrapper=None, board_factory=None, rt_priority: int | None = None) -> BenchResult:
     """All three nodes as threads of this process on one python-can bus (default ``virtual``).
 
     Hooks for fault injection: ``bus_wrapper(bus, role)`` may wrap each node's bus
@@ -559,9 +559,9 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
     node_stop = threading.Event()
     # no busy-wait in threads: a spinning plant would hold the GIL the board needs
     plant = PlantNode(buses[0], params, clock, status_every=status_every, runs=1, stop_event=node_stop,
-                      spin_s=0.0)
+                      spin_s=0.0, rt_priority=rt_priority)
     board = (board_factory or BoardNode)(buses[1], params, sync=(clock == "lockstep"), stop_event=node_stop,
-                                         runs=1)
+                                         runs=1, rt_priority=rt_priority)
     errors: list[BaseException] = []
 
     def _serve(node):
@@ -636,7 +636,8 @@ def node_command(kind: str, params_path: Path, url: str, *extra: str) -> list[st
 def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep",
                      n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                      stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
-                     status_every: int | None = None, hub_url: str | None = None) -> BenchResult:
+                     status_every: int | None = None, hub_url: str | None = None,
+                     rt_priority: int | None = None) -> BenchResult:
     """Plant and board as separate processes; all three meet on the loopback hub (127.0.0.1).
 
     Starts its own hub unless ``hub_url`` is given.  Node logs go to
@@ -650,7 +651,7 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
     stats_path = out_dir / "plant_stats.json"
     if stats_path.exists():
         stats_path.unlink()
-    hub = start_hub(log_path=str(out_dir / "hub.log")) if hub_url is None else None
+    hub = start_hub(log_path=str(out_dir / "hub.log"), rt_priority=rt_priority) if hub_url is None else None
     url = hub.url if hub is not None else hub_url
     procs: list[subprocess.Popen] = []
     logs = []
@@ -659,6 +660,9 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
         if status_every:
             extra_p += ["--status-every", str(status_every)]
         extra_b = ["--runs", "1", "--idle-timeout", "60"] + (["--sync"] if clock == "lockstep" else [])
+        if rt_priority is not None:
+            extra_p += ["--rt-priority", str(rt_priority)]
+            extra_b += ["--rt-priority", str(rt_priority)]
         for kind, extra in (("plant", extra_p), ("board", extra_b)):
             lf = open(out_dir / f"{kind}.log", "w")
             logs.append(lf)

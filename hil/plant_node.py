@@ -86,7 +86,7 @@ class PlantNode:
                  cmd_timeout: float = 1.0, cmd_deadline: float | None = None, autostart: bool = False,
                  max_cycles: int | None = None, runs: int | None = None, spin_s: float = 2.0e-4,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
-                 idle_timeout: float | None = None):
+                 idle_timeout: float | None = None, rt_priority: int | None = None):
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         self.bus = bus
@@ -107,6 +107,7 @@ class PlantNode:
         self.spin_s = spin_s
         self.stop_event = stop_event or threading.Event()
         self.idle_timeout = idle_timeout
+        self.rt_priority = rt_priority
         self.state = P.STATE_READY
         self.runs_done = 0
         self.tx = P.Sender(self.proto, ["PLANT_FEEDBACK", "PLANT_MOTOR", "PLANT_STATUS", "PLANT_DIAG",
@@ -184,6 +185,8 @@ class PlantNode:
     # ------------------------------------------------------------------ serving
     def serve(self) -> None:
         """Wait for runs (host RUN or autostart) and run them until stopped."""
+        from .transport import set_rt_priority
+        set_rt_priority(self.rt_priority)
         recv = self.bus.recv
         t_idle = time.monotonic()
         self._heartbeat(force=True)

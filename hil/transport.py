@@ -119,6 +119,23 @@ def check_loopback_url(url: str) -> None:
         raise ValueError(f"the bench only talks to a loopback hub (127.0.0.1), got {url!r}")
 
 
+def set_rt_priority(priority: int | None) -> None:
+    """Run the calling thread SCHED_FIFO at ``priority`` (1..99); None: leave the scheduler alone.
+
+    For ``realtime`` benches on a general-purpose kernel; needs CAP_SYS_NICE (root or
+    ``ulimit -r``).  Raises ValueError with the reason when the kernel refuses.
+    """
+    if priority is None:
+        return
+    if not 1 <= int(priority) <= 99:
+        raise ValueError(f"realtime priority must be 1..99, got {priority!r}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError, AttributeError) as e:
+        raise ValueError(f"cannot switch to SCHED_FIFO priority {priority}: {e} "
+                         f"(needs CAP_SYS_NICE / an rtprio limit)") from None
+
+
 # ----------------------------------------------------------------------------------------------
 # the loopback hub (python-can-remote server, bound to 127.0.0.1, virtual bus behind it)
 # ----------------------------------------------------------------------------------------------
@@ -151,12 +168,14 @@ class Hub:
 
 
 def start_hub(port: int = 0, channel: str = "backlash-hil", timeout: float = 20.0,
-              log_path: str | None = None) -> Hub:
+              log_path: str | None = None, rt_priority: int | None = None) -> Hub:
     """Start ``python -m hil.transport hub`` on 127.0.0.1 and wait until it listens.
 
     ``port=0`` lets the OS choose a free port (the hub reports it).
     """
     cmd = [sys.executable, "-m", "hil.transport", "hub", "--port", str(port), "--hub-channel", channel]
+    if rt_priority is not None:
+        cmd += ["--rt-priority", str(rt_priority)]
     err = open(log_path, "w") if log_path else subprocess.DEVNULL
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
     if log_path:
@@ -179,12 +198,14 @@ def start_hub(port: int = 0, channel: str = "backlash-hil", timeout: float = 20.
     return Hub(proc, line.split(" ", 1)[1])
 
 
-def serve_hub(port: int = 0, channel: str = "backlash-hil", host: str = LOOPBACK) -> None:
+def serve_hub(port: int = 0, channel: str = "backlash-hil", host: str = LOOPBACK,
+              rt_priority: int | None = None) -> None:
     """Run python-can-remote's server on ``host`` (loopback only) with a virtual bus; blocks."""
     if not ipaddress.ip_address(host).is_loopback:
         raise ValueError(f"the hub binds loopback addresses only, got {host!r}")
     import logging
     from can_remote import RemoteServer
+    set_rt_priority(rt_priority)          # inherited by the server's client threads
     logging.basicConfig(level=logging.WARNING, format="hub %(levelname)s %(message)s")
     server = RemoteServer(host, port, interface="virtual", channel=channel)
     stop = threading.Event()
@@ -217,8 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     h = sub.add_parser("hub", help="serve a loopback hub until SIGINT/SIGTERM")
     h.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: any free port)")
     h.add_argument("--hub-channel", default="backlash-hil", help="name of the virtual bus behind the hub")
+    h.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority (needs CAP_SYS_NICE)")
     args = ap.parse_args(argv)
-    serve_hub(args.port, args.hub_channel)
+    serve_hub(args.port, args.hub_channel, rt_priority=args.rt_priority)
     return 0
 
 

@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
     p.add_argument("--sync-timeout", type=float, default=0.5, metavar="S",
                    help="--sync: hold the last setpoint after S seconds (default 0.5)")
     p.add_argument("--runs", type=int, metavar="N", help="exit after N runs (default: until SIGINT/SIGTERM)")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
     p.add_argument("--idle-timeout", type=float, metavar="S", help="exit after S seconds without any frame")
     p.set_defaults(func=run)
 
@@ -33,11 +35,13 @@ def run(args) -> int:
         if args.serial:
             from ..serial_board import run_from_args
             return run_from_args(args, params, stop, sync=args.sync, sync_timeout=args.sync_timeout,
-                                 idle_timeout=args.idle_timeout, runs=args.runs)
+                                 idle_timeout=args.idle_timeout, runs=args.runs,
+                                 rt_priority=args.rt_priority)
         bus = bus_from_args(args)
         try:
             node = BoardNode(bus, params, sync=args.sync, sync_timeout=args.sync_timeout, stop_event=stop,
-                             idle_timeout=args.idle_timeout, runs=args.runs)
+                             idle_timeout=args.idle_timeout, runs=args.runs,
+                             rt_priority=args.rt_priority)
             print(f"board: compensator {params.controller.compensator} on {describe_bus(bus)}"
                   f"{' (sync)' if args.sync else ''}", flush=True)
             node.serve()

@@ -33,7 +33,7 @@ def run(args) -> int:
         try:
             res = harness.run_in_process(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                                          record=not args.no_record, stop_event=stop,
-                                         max_miss_rate=args.max_miss_rate)
+                                         max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority)
         except harness.BenchError as e:
             print(f"backlash-hil demo: {e}", file=sys.stderr)
             return 2

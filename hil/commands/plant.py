@@ -34,6 +34,8 @@ def add_parser(sub) -> None:
     p.add_argument("--cycles", type=int, metavar="N", help="end each run after N cycles")
     p.add_argument("--runs", type=int, metavar="N", help="exit after N runs (default: serve until SIGINT/SIGTERM)")
     p.add_argument("--idle-timeout", type=float, metavar="S", help="exit after S seconds without a run")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
     p.add_argument("--stats", metavar="JSON", help="write counters and timing of the last run to this file")
     p.set_defaults(func=run)
 
@@ -50,7 +52,8 @@ def run(args) -> int:
                              cmd_timeout=args.cmd_timeout,
                              cmd_deadline=None if args.cmd_deadline_ms is None else args.cmd_deadline_ms * 1e-3,
                              autostart=args.autostart, max_cycles=args.cycles, runs=args.runs,
-                             stop_event=stop, idle_timeout=args.idle_timeout)
+                             stop_event=stop, idle_timeout=args.idle_timeout,
+                             rt_priority=args.rt_priority)
             print(f"plant: {args.clock} on {describe_bus(bus)}, Ts {params.controller.Ts * 1e3:g} ms; "
                   + ("autostart" if args.autostart else "waiting for the host (RUN)"), flush=True)
             node.serve()

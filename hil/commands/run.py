@@ -23,6 +23,8 @@ def add_scenario_arguments(p) -> None:
     g.add_argument("--max-miss-rate", type=float, default=1e-3, metavar="R",
                    help="realtime: largest deadline-miss rate that passes (default 0.001)")
     g.add_argument("--no-record", action="store_true", help="do not write the BLF/candump logs")
+    g.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run the plant and board SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
 
 
 def scenario_params(args) -> Params:
@@ -82,7 +84,7 @@ def run(args) -> int:
             else:
                 res = harness.run_subprocesses(params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
-                                               max_miss_rate=args.max_miss_rate)
+                                               max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority)
         except harness.BenchError as e:
             print(f"backlash-hil run: {e}", file=sys.stderr)
             return 2
