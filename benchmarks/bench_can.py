@@ -34,7 +34,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.harness import run_in_process, run_subprocesses   # noqa: E402
 from hil.params import Params                                # noqa: E402
-from hil.transport import start_hub                          # noqa: E402
+from hil.transport import free_udp_block, make_bus, start_hub  # noqa: E402
+
+
+TRANSPORT_LABEL = {"udp": "the udp_loopback bus (127.0.0.1, no hub)",
+                   "hub": "the python-can-remote hub (127.0.0.1)"}
 
 
 def loadavg() -> str:
@@ -96,6 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime-s", type=float, default=60.0, help="length of each realtime run [s]")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--skip-processes", action="store_true", help="only the one-process figures")
+    ap.add_argument("--rt-priority", type=int, metavar="P",
+                    help="run plant and board SCHED_FIFO at priority P in the realtime runs")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     params = Params()
@@ -122,20 +128,31 @@ def main(argv=None) -> int:
         out["hub_pingpong_rt_per_s"] = rtp
         print(f"    bare ping-pong through the loopback hub (2 clients, 1 process): {rtp:,.0f} round trips/s",
               flush=True)
-        res = run_subprocesses(params, tmp / "lockstep-proc", n_cycles=max(5000, args.lockstep_cycles // 3))
-        cps_p = res.results["bus_timing"]["cycles_per_s"]
-        out["lockstep_processes_cycles_per_s"] = cps_p
-        out["lockstep_processes_pass"] = res.passed
-        print(f"    bench lockstep, separate processes over the loopback hub: {cps_p:,.0f} cycles/s "
-              f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
+        ch_u = f"127.0.0.1:{free_udp_block()}"
+        rtu = pingpong(max(2000, args.pingpong // 2), lambda: make_bus(interface="udp_loopback", channel=ch_u))
+        out["udp_pingpong_rt_per_s"] = rtu
+        print(f"    bare ping-pong over udp_loopback (2 buses, 1 process): {rtu:,.0f} round trips/s", flush=True)
+        for tr in ("udp", "hub"):
+            res = run_subprocesses(params, tmp / f"lockstep-proc-{tr}", n_cycles=max(5000, args.lockstep_cycles // 3),
+                                   transport=tr)
+            cps_p = res.results["bus_timing"]["cycles_per_s"]
+            out[f"lockstep_processes_{tr}_cycles_per_s"] = cps_p
+            out[f"lockstep_processes_{tr}_pass"] = res.passed
+            print(f"    bench lockstep, separate processes over {TRANSPORT_LABEL[tr]}: {cps_p:,.0f} cycles/s "
+                  f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
 
     if not args.skip_realtime:
         n = int(round(args.realtime_s / params.controller.Ts))
+        pr = args.rt_priority
         runs = [("virtual bus, one process", "realtime_virtual",
-                 lambda: run_in_process(params, tmp / "rt-virtual", clock="realtime", n_cycles=n))]
+                 lambda: run_in_process(params, tmp / "rt-virtual", clock="realtime", n_cycles=n, rt_priority=pr))]
         if not args.skip_processes:
-            runs.append(("separate processes, loopback hub", "realtime_processes",
-                         lambda: run_subprocesses(params, tmp / "rt-proc", clock="realtime", n_cycles=n)))
+            for tr in ("udp", "hub"):
+                runs.append((f"separate processes, {TRANSPORT_LABEL[tr]}", f"realtime_processes_{tr}",
+                             lambda tr=tr: run_subprocesses(params, tmp / f"rt-proc-{tr}", clock="realtime",
+                                                            n_cycles=n, transport=tr, rt_priority=pr)))
+        out["rt_priority"] = pr
+        print(f"    realtime runs with {'SCHED_FIFO priority %d' % pr if pr else 'the default scheduler'}")
         for label, key, fn in runs:
             la = loadavg()
             f = _rt_figures(fn())

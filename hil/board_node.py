@@ -196,12 +196,17 @@ class BoardNode:
 
     # ------------------------------------------------------------------ serving
     def serve(self) -> None:
+        import gc
         from .transport import set_rt_priority
         set_rt_priority(self.rt_priority)
         recv = self.bus.recv
         on_frame = self.on_frame
         self._heartbeat(force=True)
         t_last = time.monotonic()
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()            # no collector pauses while serving: the step allocates nothing cyclic
+        gc.disable()
         try:
             while not self.stop_event.is_set() and not self._done:
                 msg = recv(0.02 if self._pending is None else min(0.02, self.sync_timeout))
@@ -218,6 +223,8 @@ class BoardNode:
                 if self.idle_timeout is not None and now - t_last > self.idle_timeout:
                     break
         finally:
+            if gc_was:
+                gc.enable()
             self.state = P.STATE_STOP
             try:
                 self.final_burst()

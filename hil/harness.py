@@ -74,8 +74,9 @@ class Host:
     def __init__(self, bus, params: Params, n_cycles: int | None = None, *, recorder: Recorder | None = None,
                  lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
-                 guidance: np.ndarray | None = None, clock: str = "lockstep"):
+                 guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None):
         self.clock = clock
+        self.poll_s = poll_s
         if not 1 <= lead <= 7:
             raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
         self.bus = bus
@@ -142,6 +143,17 @@ class Host:
                 seen.add(r[0])
 
     def run(self) -> HostRecord:
+        """One run (see the module doc); the garbage collector is paused meanwhile (the record only grows)."""
+        import gc
+        gc_was = gc.isenabled()
+        gc.disable()
+        try:
+            return self._run()
+        finally:
+            if gc_was:
+                gc.enable()
+
+    def _run(self) -> HostRecord:
         rec = HostRecord(n_cycles=self.n, setpoints=self.cc)
         self.wait_for_nodes(rec)
         realtime = self.clock == "realtime"
@@ -168,8 +180,20 @@ class Host:
         snap = None
         t_last = time.monotonic()
         stop_ev = self.stop_event
+        poll_s = self.poll_s
+        sleep = time.sleep
         while True:
-            msg = recv(0.05)
+            if poll_s:
+                # batch mode (threads of one process): drain what is there, then nap, instead of waking
+                # for every frame and competing for the GIL with the plant and the board
+                msg = recv(0.0)
+                if msg is None:
+                    sleep(poll_s)
+                    msg = recv(0.0)
+                    if msg is None:
+                        msg = recv(0.05)
+            else:
+                msg = recv(0.05)
             now = time.monotonic()
             if msg is None:
                 if now - t_last > self.stall_timeout:
@@ -540,7 +564,8 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
                    channel: str | None = None, status_every: int | None = None,
                    stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                    interface: str = "virtual", bus_kwargs: dict | None = None,
-                   bus_wrapper=None, board_factory=None, rt_priority: int | None = None) -> BenchResult:
+                   bus_wrapper=None, board_factory=None, rt_priority: int | None = None,
+                   poll_s: float | None = None) -> BenchResult:
     """All three nodes as threads of this process on one python-can bus (default ``virtual``).
 
     Hooks for fault injection: ``bus_wrapper(bus, role)`` may wrap each node's bus
@@ -576,7 +601,8 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
     try:
         for t in threads:
             t.start()
-        host = Host(buses[2], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop, clock=clock)
+        host = Host(buses[2], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop, clock=clock,
+                    poll_s=poll_s)
         rec = host.run()
     finally:
         node_stop.set()
@@ -627,23 +653,29 @@ def _read_stats(p: Path, timeout: float = 10.0) -> dict | None:
     return None
 
 
-def node_command(kind: str, params_path: Path, url: str, *extra: str) -> list[str]:
-    """Command line of a ``backlash-hil plant|board`` subprocess on the loopback hub."""
-    return [sys.executable, "-m", "hil.cli", kind, "--interface", "remote", "--channel", url,
+def node_command(kind: str, params_path: Path, url: str, *extra: str, interface: str = "remote") -> list[str]:
+    """Command line of a ``backlash-hil plant|board`` subprocess on a loopback transport."""
+    return [sys.executable, "-m", "hil.cli", kind, "--interface", interface, "--channel", url,
             "--params", str(params_path), *extra]
+
+
+TRANSPORTS = ("udp", "hub")
 
 
 def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep",
                      n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                      stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                      status_every: int | None = None, hub_url: str | None = None,
-                     rt_priority: int | None = None) -> BenchResult:
-    """Plant and board as separate processes; all three meet on the loopback hub (127.0.0.1).
+                     rt_priority: int | None = None, transport: str = "udp") -> BenchResult:
+    """Plant and board as separate processes, on a loopback transport (127.0.0.1 only).
 
-    Starts its own hub unless ``hub_url`` is given.  Node logs go to
+    ``transport="udp"``: the hub-less ``udp_loopback`` bus (fastest); ``"hub"``: the
+    python-can-remote hub (started here unless ``hub_url`` is given).  Node logs go to
     ``out_dir/plant.log`` and ``out_dir/board.log``.
     """
-    from .transport import make_bus, start_hub
+    from .transport import free_udp_block, make_bus, start_hub
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     params_path = out_dir / "params.toml"
@@ -651,8 +683,13 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
     stats_path = out_dir / "plant_stats.json"
     if stats_path.exists():
         stats_path.unlink()
-    hub = start_hub(log_path=str(out_dir / "hub.log"), rt_priority=rt_priority) if hub_url is None else None
-    url = hub.url if hub is not None else hub_url
+    hub = None
+    if transport == "udp":
+        iface, url = "udp_loopback", f"127.0.0.1:{free_udp_block()}"
+    else:
+        iface = "remote"
+        hub = start_hub(log_path=str(out_dir / "hub.log"), rt_priority=rt_priority) if hub_url is None else None
+        url = hub.url if hub is not None else hub_url
     procs: list[subprocess.Popen] = []
     logs = []
     try:
@@ -666,9 +703,9 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
         for kind, extra in (("plant", extra_p), ("board", extra_b)):
             lf = open(out_dir / f"{kind}.log", "w")
             logs.append(lf)
-            procs.append(subprocess.Popen(node_command(kind, params_path, url, *extra),
+            procs.append(subprocess.Popen(node_command(kind, params_path, url, *extra, interface=iface),
                                           stdout=lf, stderr=subprocess.STDOUT))
-        bus = make_bus(interface="remote", channel=url)
+        bus = make_bus(interface=iface, channel=url)
         try:
             res = run_attached(bus, params, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record,
                                report=report, stop_event=stop_event, plant_stats_path=stats_path,

@@ -209,6 +209,11 @@ class PlantNode:
 
     def run(self) -> None:
         """One run from rest: cycles until host STOP, ``max_cycles`` or ``stop_event``."""
+        import gc
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()            # the imports' objects out of reach of the collector,
+        gc.disable()           # and no collector pauses during the run (nothing cyclic is allocated)
         self.plant.reset()
         self.counters = PlantCounters()
         self.timing = PlantTiming()
@@ -227,6 +232,8 @@ class PlantNode:
             self._heartbeat(force=True)
             self.state = P.STATE_READY
             self.runs_done += 1
+            if gc_was:
+                gc.enable()
 
     def _loop(self, realtime: bool) -> None:
         proto, tx, bus = self.proto, self.tx, self.bus

@@ -25,7 +25,10 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
+import select
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -134,6 +137,123 @@ def set_rt_priority(priority: int | None) -> None:
     except (PermissionError, OSError, AttributeError) as e:
         raise ValueError(f"cannot switch to SCHED_FIFO priority {priority}: {e} "
                          f"(needs CAP_SYS_NICE / an rtprio limit)") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# a hub-less loopback bus: UDP datagrams among a block of ports on 127.0.0.1
+# ----------------------------------------------------------------------------------------------
+class LoopbackUdpBus(can.BusABC):
+    """python-can bus over UDP on 127.0.0.1 among up to ``slots`` peers, without a hub.
+
+    ``channel="127.0.0.1:PORT"``: each bus binds the first free port of
+    PORT..PORT+slots-1 and sends every frame to all the other ports of the block
+    (one datagram each; ports nobody holds simply drop it).  Frames from one sender
+    stay in order (loopback UDP).  No echo to the sender, no hub process, nothing
+    leaves 127.0.0.1.  Registered as the python-can interface ``udp_loopback``.
+    """
+
+    _FMT = struct.Struct("<dIBB8s")        # timestamp, arbitration id, dlc, flags, data
+
+    def __init__(self, channel: str = "127.0.0.1:47100", slots: int = 4, rcvbuf: int = 4 << 20, **kwargs):
+        host, _, port = str(channel).rpartition(":")
+        host = host or LOOPBACK
+        if not ipaddress.ip_address(host).is_loopback:
+            raise ValueError(f"udp_loopback binds loopback addresses only, got {host!r}")
+        base, slots = int(port), int(slots)
+        if not 2 <= slots <= 64 or not 1024 <= base <= 65535 - slots:
+            raise ValueError(f"udp_loopback needs 2..64 slots above port 1024, got {channel!r}, slots={slots}")
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf))
+        for p in range(base, base + slots):
+            try:
+                self._sock.bind((host, p))
+                break
+            except OSError:
+                continue
+        else:
+            self._sock.close()
+            raise ValueError(f"udp_loopback: all {slots} ports from {base} are taken on {host}")
+        self.port = p
+        self._peers = [(host, q) for q in range(base, base + slots) if q != p]
+        self.channel_info = f"udp_loopback {host}:{base}+{slots} (port {p})"
+        self.channel = channel
+        super().__init__(channel=channel, **kwargs)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        flags = (1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0) | \
+            (4 if msg.is_error_frame else 0)
+        ts = msg.timestamp if msg.timestamp else time.time()
+        pkt = self._FMT.pack(ts, msg.arbitration_id, msg.dlc, flags, bytes(msg.data))
+        sendto = self._sock.sendto
+        for peer in self._peers:
+            try:
+                sendto(pkt, peer)
+            except ConnectionRefusedError:      # an ICMP from an earlier datagram to a free port
+                pass
+
+    def _recv_internal(self, timeout: float | None):
+        sock = self._sock
+        if timeout is not None and timeout <= 0:
+            r, _, _ = select.select([sock], [], [], 0)
+        else:
+            r, _, _ = select.select([sock], [], [], timeout)
+        if not r:
+            return None, False
+        while True:
+            try:
+                pkt = sock.recv(64)
+                break
+            except ConnectionRefusedError:
+                continue
+        if len(pkt) != self._FMT.size:
+            return None, False
+        ts, fid, dlc, flags, data = self._FMT.unpack(pkt)
+        n = min(dlc, 8)
+        return can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & 1),
+                           is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4),
+                           dlc=dlc, data=data[:n], is_rx=True), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()
+
+
+def _register_udp_loopback() -> None:
+    """Make ``interface="udp_loopback"`` known to python-can (the entry point does it when installed)."""
+    from can import interfaces
+    if "udp_loopback" not in interfaces.BACKENDS:
+        interfaces.BACKENDS["udp_loopback"] = ("hil.transport", "LoopbackUdpBus")
+        valid = frozenset(interfaces.VALID_INTERFACES | {"udp_loopback"})
+        # python-can copies the set into several modules at import time
+        interfaces.VALID_INTERFACES = valid
+        can.VALID_INTERFACES = valid
+        can.util.VALID_INTERFACES = valid
+
+
+_register_udp_loopback()
+
+
+def free_udp_block(slots: int = 4, lo: int = 40000, hi: int = 60000) -> int:
+    """A base port whose ``slots`` UDP ports on 127.0.0.1 are all free right now."""
+    import random
+    for _ in range(200):
+        base = random.randrange(lo, hi - slots)
+        socks = []
+        try:
+            for p in range(base, base + slots):
+                s_ = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s_)
+                s_.bind((LOOPBACK, p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s_ in socks:
+                s_.close()
+    raise RuntimeError("no free block of UDP ports on 127.0.0.1")
 
 
 # ----------------------------------------------------------------------------------------------

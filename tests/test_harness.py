@@ -110,11 +110,13 @@ def test_recordings_are_complete_and_decode_with_the_dbc(tmp_path):
     assert sum(1 for m in blf if m.arbitration_id == PROTO.ID_COMMAND) == 400
 
 
-def test_separate_processes_over_the_loopback_hub(tmp_path):
-    res = run_subprocesses(Params(), tmp_path, n_cycles=1500)
+@pytest.mark.parametrize("transport", ["udp", "hub"])
+def test_separate_processes_over_a_loopback_transport(tmp_path, transport):
+    res = run_subprocesses(Params(), tmp_path, n_cycles=1500, transport=transport)
     r = res.results
     assert res.passed, r["checks"]
     assert r["shadow"]["checked"] == 1500
     assert r["plant_timing"]["counters"]["cycles"] >= 1500
     assert (tmp_path / "plant.log").read_text().startswith("CAN bus load")
     assert "127.0.0.1" in (tmp_path / "plant.log").read_text()
+    assert ("udp_loopback" in (tmp_path / "plant.log").read_text()) == (transport == "udp")

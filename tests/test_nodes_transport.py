@@ -112,3 +112,32 @@ def test_loopback_hub_binds_127_0_0_1_and_relays_frames():
             a.shutdown()
             b.shutdown()
     assert hub.proc.poll() is not None
+
+
+def test_udp_loopback_bus_relays_among_peers_without_echo_and_stays_on_127_0_0_1():
+    base = T.free_udp_block(slots=4)
+    ch = f"127.0.0.1:{base}"
+    buses = [T.make_bus(interface="udp_loopback", channel=ch) for _ in range(3)]
+    try:
+        assert sorted(b.port for b in buses) == [base, base + 1, base + 2]
+        m = can.Message(arbitration_id=0x7FF, data=b"\x00\x11\x22\x33\x44\x55\x66\x77", is_extended_id=False)
+        buses[0].send(m)
+        for b in buses[1:]:
+            r = b.recv(2.0)
+            assert r is not None and r.arbitration_id == 0x7FF and bytes(r.data) == bytes(m.data)
+            assert r.dlc == 8 and not r.is_extended_id
+        assert buses[0].recv(0.1) is None
+        # extended IDs and short frames survive the encoding
+        buses[1].send(can.Message(arbitration_id=0x1ABCDE, data=b"\x05", is_extended_id=True))
+        r = buses[2].recv(2.0)
+        assert r.is_extended_id and r.arbitration_id == 0x1ABCDE and bytes(r.data) == b"\x05"
+        # order of one sender is kept
+        for i in range(200):
+            buses[0].send(can.Message(arbitration_id=i, data=b"", is_extended_id=False))
+        got = [buses[1].recv(2.0).arbitration_id for _ in range(200)]
+        assert got == list(range(200))
+    finally:
+        for b in buses:
+            b.shutdown()
+    with pytest.raises(ValueError, match="loopback"):
+        T.make_bus(interface="udp_loopback", channel=f"10.1.2.3:{base}")

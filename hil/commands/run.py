@@ -50,6 +50,9 @@ def add_parser(sub) -> None:
                                    "with --attach it drives nodes (or a real board) already on the bus given by "
                                    "the python-can options.")
     add_scenario_arguments(p)
+    p.add_argument("--transport", choices=("udp", "hub"), default="udp",
+                   help="without --attach: how the processes meet on 127.0.0.1: udp = hub-less udp_loopback "
+                        "bus (default, fastest), hub = python-can-remote websocket hub")
     p.add_argument("--attach", action="store_true",
                    help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
     p.add_argument("--out", default="hil-run", metavar="DIR", help="output folder (default: ./hil-run)")
@@ -84,7 +87,8 @@ def run(args) -> int:
             else:
                 res = harness.run_subprocesses(params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
-                                               max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority)
+                                               max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
+                                               transport=args.transport)
         except harness.BenchError as e:
             print(f"backlash-hil run: {e}", file=sys.stderr)
             return 2
