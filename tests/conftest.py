@@ -66,3 +66,7 @@ def vcan_channel2(vcan_channel) -> str:
         pytest.fail("no SocketCAN vcan1 here (tools/vcan-guest brings up vcan0 and vcan1)",
                     pytrace=False)
     return "vcan1"
+
+
+#: pytester runs the pytest-plugin tests (tests/test_plugin*.py) in subprocesses
+pytest_plugins = ["pytester"]

@@ -1,0 +1,257 @@
+"""pytest plugin: put the backlash HIL bench into your own test suite.
+
+Registered as the ``pytest11`` entry point ``backlash_hil`` (installed with the package; disable
+with ``-p no:backlash_hil``).  Fixtures, all function-scoped, every one named ``hil_*``:
+
+=================  =====================================================================
+``hil_config``     :class:`HilConfig` from the command line / ini (override it per module)
+``hil_params``     :class:`hil.params.Params` (``--hil-params FILE``; ``@pytest.mark.hil_params``)
+``hil_channel``    the bench channel (a fresh private channel per test on ``virtual``)
+``hil_bus``        a python-can bus on that channel, for the test's own frames
+``hil_plant``      a running :class:`hil.plant_node.PlantNode` (the virtual plant, a thread)
+``hil_board``      a running :class:`hil.board_node.BoardNode` (the integer firmware model) or,
+                   with ``--hil-board external``, an :class:`ExternalBoard` (a real board, or
+                   one in another process, is expected on the channel)
+``hil_harness``    :class:`Harness`: ``run("harmonic", cycles=N) -> hil.harness.BenchResult``
+=================  =====================================================================
+
+Example (see docs/pytest-plugin section in docs/socketcan-ci.md)::
+
+    def test_board_tracks_the_harmonic_guidance(hil_harness):
+        res = hil_harness.run("harmonic", cycles=400)
+        assert res.passed, hil_harness.explain(res)
+
+    # pytest                                                  (all in-process, virtual bus)
+    # pytest --hil-interface socketcan --hil-channel vcan0    (real SocketCAN)
+    # pytest --hil-interface socketcan --hil-channel can0 --hil-board external   (your board)
+
+Nothing heavy is imported until a ``hil_*`` fixture is used, so the plugin costs nothing in
+suites that do not use it.  Node threads that raise fail the test that used them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+SCENARIOS = ("harmonic", "hold")
+BOARD_KINDS = ("model", "external")
+_OPTIONS = (
+    # name, default, help
+    ("interface", "virtual", "python-can interface of the bench bus (virtual, socketcan, ...)"),
+    ("channel", None, "bench channel (default: a private channel per test on virtual; vcan0 otherwise)"),
+    ("board", "model", "model: run the integer board model in-process; external: a board is on the channel"),
+    ("params", None, "parameter TOML file (default: built-in parameters)"),
+    ("clock", "lockstep", "plant clock: lockstep or realtime"),
+    ("start-timeout", "20", "seconds to wait for the plant and board heartbeats"),
+)
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    """What the ``hil_*`` fixtures build.  Override the ``hil_config`` fixture to change it."""
+    interface: str = "virtual"
+    channel: str | None = None
+    board: str = "model"
+    params_path: str | None = None
+    clock: str = "lockstep"
+    start_timeout: float = 20.0
+    bus_kwargs: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.board not in BOARD_KINDS:
+            raise ValueError(f"hil board must be one of {BOARD_KINDS}, got {self.board!r}")
+        if self.clock not in ("lockstep", "realtime"):
+            raise ValueError(f"hil clock must be lockstep or realtime, got {self.clock!r}")
+        if not self.start_timeout > 0:
+            raise ValueError(f"hil start timeout must be > 0 s, got {self.start_timeout!r}")
+
+    def replace(self, **kw) -> "HilConfig":
+        return dataclasses.replace(self, **kw)
+
+
+@dataclass(frozen=True)
+class ExternalBoard:
+    """A board this plugin does not run: it must be on ``channel`` and answer the plant."""
+    interface: str
+    channel: str
+
+
+# ---------------------------------------------------------------------------- pytest hooks
+def pytest_addoption(parser):
+    g = parser.getgroup("backlash-hil", "backlash-hil bench fixtures (hil_*)")
+    for name, default, help_ in _OPTIONS:
+        ini = "hil_" + name.replace("-", "_")
+        g.addoption(f"--hil-{name}", dest=ini, default=None, help=f"{help_} (ini: {ini})")
+        parser.addini(ini, help_, default=default)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "hil_params(**sections): parameter overrides for the hil_* fixtures, "
+                   "e.g. @pytest.mark.hil_params(controller={'compensator': 'bias'})")
+
+
+def _opt(config, name: str):
+    key = "hil_" + name.replace("-", "_")
+    v = config.getoption(key)
+    return v if v is not None else config.getini(key)
+
+
+@pytest.fixture
+def hil_config(pytestconfig) -> HilConfig:
+    """The bench configuration from ``--hil-*`` options or ``hil_*`` ini values."""
+    return HilConfig(interface=_opt(pytestconfig, "interface"), channel=_opt(pytestconfig, "channel"),
+                     board=_opt(pytestconfig, "board"), params_path=_opt(pytestconfig, "params"),
+                     clock=_opt(pytestconfig, "clock"),
+                     start_timeout=float(_opt(pytestconfig, "start-timeout")))
+
+
+@pytest.fixture
+def hil_params(hil_config, request):
+    """Parameters: the file of ``--hil-params`` (or the defaults), then ``hil_params`` marker overrides."""
+    from .params import Params
+    p = Params.load(hil_config.params_path) if hil_config.params_path else Params()
+    for m in reversed(list(request.node.iter_markers("hil_params"))):
+        if m.args:
+            raise pytest.UsageError("hil_params takes keyword arguments only: "
+                                    "@pytest.mark.hil_params(controller={...})")
+        p = p.replace(**m.kwargs)
+    return p
+
+
+_seq = itertools.count()
+
+
+@pytest.fixture
+def hil_channel(hil_config) -> str:
+    if hil_config.channel:
+        return hil_config.channel
+    if hil_config.interface == "virtual":
+        return f"hil-pytest-{os.getpid()}-{next(_seq)}"
+    return "vcan0"
+
+
+def _open(cfg: HilConfig, channel: str):
+    from .transport import make_bus
+    return make_bus(interface=cfg.interface, channel=channel, **cfg.bus_kwargs)
+
+
+@pytest.fixture
+def hil_bus(hil_config, hil_channel):
+    """A python-can bus on the bench channel (closed after the test)."""
+    bus = _open(hil_config, hil_channel)
+    yield bus
+    bus.shutdown()
+
+
+class _NodeThread:
+    """A node's ``serve()`` in a daemon thread on its own bus; errors are kept to fail the test."""
+
+    def __init__(self, make_node, cfg: HilConfig, channel: str):
+        self.stop = threading.Event()
+        self.bus = _open(cfg, channel)
+        try:
+            self.node = make_node(self.bus, self.stop)
+        except BaseException:
+            self.bus.shutdown()
+            raise
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._serve, daemon=True,
+                                       name=f"hil-{type(self.node).__name__}")
+        self.thread.start()
+
+    def _serve(self):
+        try:
+            self.node.serve()
+        except BaseException as e:       # reported at teardown
+            self.error = e
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(10.0)
+        alive = self.thread.is_alive()
+        self.bus.shutdown()
+        if self.error is not None:
+            raise RuntimeError(f"{type(self.node).__name__} thread failed: {self.error!r}") from self.error
+        if alive:
+            raise RuntimeError(f"{type(self.node).__name__} thread did not stop within 10 s")
+
+
+@pytest.fixture
+def hil_plant(hil_config, hil_params, hil_channel):
+    """The virtual plant on the bench channel (waits for the harness's RUN)."""
+    from .plant_node import PlantNode
+    t = _NodeThread(lambda bus, stop: PlantNode(bus, hil_params, hil_config.clock, stop_event=stop),
+                    hil_config, hil_channel)
+    yield t.node
+    t.close()
+
+
+@pytest.fixture
+def hil_board(hil_config, hil_params, hil_channel):
+    """The integer board model on the bench channel, or an :class:`ExternalBoard` placeholder."""
+    if hil_config.board == "external":
+        yield ExternalBoard(hil_config.interface, hil_channel)
+        return
+    from .board_node import BoardNode
+    t = _NodeThread(lambda bus, stop: BoardNode(bus, hil_params, sync=hil_config.clock == "lockstep",
+                                                stop_event=stop), hil_config, hil_channel)
+    yield t.node
+    t.close()
+
+
+class Harness:
+    """The harness on the bench channel: runs scenarios against the plant and board fixtures."""
+
+    def __init__(self, cfg: HilConfig, params, bus, out_dir: Path, plant, board):
+        self.config = cfg
+        self.params = params
+        self.bus = bus
+        self.out_dir = Path(out_dir)
+        self.plant = plant
+        self.board = board
+        self.runs = 0
+
+    def scenario_params(self, scenario: str):
+        """The parameters of a scenario: ``harmonic`` = phi_c = A sin(w t) of ``[guidance]``;
+        ``hold`` = the same with A = 0 (hold the zero position)."""
+        if scenario == "harmonic":
+            return self.params
+        if scenario == "hold":
+            return self.params.replace(guidance={"amplitude_deg": 0.0})
+        raise ValueError(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")
+
+    def run(self, scenario: str = "harmonic", cycles: int | None = None, *, record: bool = True,
+            report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3):
+        """One run of ``scenario`` for ``cycles`` control cycles (default: ``[guidance] periods``).
+
+        Returns :class:`hil.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
+        raises :class:`hil.harness.BenchError` if the nodes are not there.
+        """
+        from .harness import run_attached
+        params = self.scenario_params(scenario)
+        self.runs += 1
+        out = self.out_dir / f"run{self.runs}-{scenario}"
+        return run_attached(self.bus, params, out, clock=self.config.clock, n_cycles=cycles, lead=lead,
+                            record=record, report=report, max_miss_rate=max_miss_rate,
+                            start_timeout=self.config.start_timeout)
+
+    @staticmethod
+    def explain(res) -> str:
+        """The failed checks of a result, one per line (for ``assert res.passed, explain(res)``)."""
+        bad = [c for c in res.results["checks"] if c["ok"] is False]
+        return "\n".join(f"{c['name']}: {c['detail']}" for c in bad) or "all checks passed"
+
+
+@pytest.fixture
+def hil_harness(hil_config, hil_params, hil_channel, hil_plant, hil_board, tmp_path):
+    """:class:`Harness` with the plant and board fixtures running; output under ``tmp_path``."""
+    bus = _open(hil_config, hil_channel)
+    yield Harness(hil_config, hil_params, bus, tmp_path / "hil", hil_plant, hil_board)
+    bus.shutdown()
