@@ -18,7 +18,17 @@ Host heartbeat RUN (a transition) resets the controller state
 ``BOARD_STATUS`` divider cycles one status page goes out (mode, state,
 saturation counters, receive error counters); heartbeats every 100 ms.
 Bad frames are counted by the receiver (:class:`hil.protocol.Receiver`) and
-never raise.
+never raise; a send the bus refuses (e.g. bus-off) is counted in ``tx_errors``.
+
+Feedback watchdog (docs/faults.md): while RUN, the board counts the control
+periods without a valid ``PLANT_FEEDBACK``: the tag gap seen at the next valid
+one, the rejected feedback frames since the last valid one, and (free running,
+``sync=False``) the wall clock in units of Ts.  At ``watchdog_periods`` (N,
+default :data:`WATCHDOG_PERIODS`) it trips: state FAULT (heartbeat sent at
+once, ``BS_State``), every command is then zero (``CMD_FLAG_WATCHDOG``) and the
+controller is frozen.  After ``recover_periods`` consecutive valid feedbacks
+it resets the controller (no wound-up integrator) and returns to RUN.
+``watchdog_periods=0`` disables it.
 """
 from __future__ import annotations
 
@@ -33,6 +43,16 @@ from firmware_model.design import compensator_code
 from . import protocol as P
 from .params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params
 
+#: board watchdog: periods without valid feedback before the commands go to zero.  5 tolerates one
+#: lost or corrupted frame (which costs the receiver 2 periods: the frame after it re-synchronises the
+#: alive counter) and a second one close behind it, and bounds the time the drive runs on stale
+#: commands to 5 Ts (docs/faults.md).
+WATCHDOG_PERIODS = 5
+#: consecutive valid feedbacks before the board leaves FAULT (as many as it took to trip)
+RECOVER_PERIODS = 5
+#: CMD_Flags bit 3: the command is the watchdog's zero, not the controller's output
+CMD_FLAG_WATCHDOG = 0x08
+
 
 def compile_for(params: Params):
     """The board's integer coefficients for these parameters (the firmware's const block)."""
@@ -46,7 +66,14 @@ class BoardNode:
 
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
-                 idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None):
+                 idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None,
+                 watchdog_periods: int = WATCHDOG_PERIODS, recover_periods: int = RECOVER_PERIODS):
+        for name, v in (("watchdog_periods", watchdog_periods), ("recover_periods", recover_periods)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "recover_periods" and v < 1):
+                raise ValueError(f"{name} must be an integer >= {0 if name == 'watchdog_periods' else 1}, "
+                                 f"got {v!r}")
+        self.watchdog_periods = watchdog_periods
+        self.recover_periods = recover_periods
         self.bus = bus
         self.params = params
         self.proto = proto or P.default_protocol()
@@ -77,10 +104,24 @@ class BoardNode:
         self._t_last = time.monotonic()
         self._div_bs = self.proto.divider("BOARD_STATUS")
         self._done = False
+        self.tx_errors = 0
+        self._wd_reset()
+        self.wd_trips = 0
+        self.wd_zero_cmds = 0
+        self.wd_log: list[tuple[str, int, str]] = []     # (event, steps so far, reason)
+
+    def _wd_reset(self) -> None:
+        self._wd_tag: int | None = None       # tag of the last valid feedback
+        self._wd_t: float | None = None       # its arrival (monotonic)
+        self._wd_bad = 0                       # rejected feedback frames since then
+        self._wd_ok = 0                        # consecutive valid feedbacks while in FAULT
 
     # ------------------------------------------------------------------ frames
     def _send(self, frame_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        try:
+            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        except can.CanError:
+            self.tx_errors += 1           # bus-off, full queue: counted, never fatal
 
     def _heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -106,6 +147,11 @@ class BoardNode:
         """Handle one frame from the bus (never raises for bad frames: they are counted)."""
         r = self.rx.feed(msg)
         if r is None:
+            if msg.arbitration_id == self.proto.ID_FEEDBACK and self.watchdog_periods:
+                self._wd_bad += 1
+                if self.state == P.STATE_RUN and self._wd_bad >= self.watchdog_periods:
+                    self._wd_trip(f"{self._wd_bad} invalid feedback frames")
+                self._wd_ok = 0
             return
         name, nib, vals = r
         if name == "PLANT_FEEDBACK":
@@ -126,7 +172,46 @@ class BoardNode:
             return
         self.slots[tag] = phi_c
 
+    def _wd_trip(self, reason: str) -> None:
+        self.state = P.STATE_FAULT
+        self.wd_trips += 1
+        self._wd_ok = 0
+        self._pending = None
+        self.wd_log.append(("trip", self.steps, reason))
+        self._heartbeat(force=True)
+
+    def _wd_feedback(self, tag: int) -> bool:
+        """Watchdog bookkeeping of a valid feedback; True if the board is (still) in FAULT."""
+        if self._wd_tag is not None:
+            missed = max(((tag - self._wd_tag) & 0xF) - 1, self._wd_bad)
+            if self.state == P.STATE_RUN and missed >= self.watchdog_periods:
+                self._wd_trip(f"{missed} periods without valid feedback")
+        ok_run = self._wd_tag is not None and ((tag - self._wd_tag) & 0xF) == 1 and self._wd_bad == 0
+        self._wd_tag = tag
+        self._wd_t = time.monotonic()
+        self._wd_bad = 0
+        if self.state != P.STATE_FAULT:
+            return False
+        self._wd_ok = self._wd_ok + 1 if ok_run or self._wd_ok == 0 else 1
+        if self._wd_ok >= self.recover_periods:
+            board_reset(self.st)          # restart the position loop from the present error
+            self.state = P.STATE_RUN
+            self.wd_log.append(("recover", self.steps, f"{self._wd_ok} valid feedbacks"))
+            self._heartbeat(force=True)
+            return False
+        return True
+
+    def _wd_zero(self, tag: int) -> None:
+        """FAULT: answer with a zero command; the setpoint of that cycle is used up."""
+        self.slots[tag] = None
+        self._send(self.proto.ID_COMMAND, self.tx.pack("BOARD_COMMAND", tag, 0, 0, CMD_FLAG_WATCHDOG))
+        self.last_tag = tag
+        self.wd_zero_cmds += 1
+
     def _on_feedback(self, tag: int, load: int) -> None:
+        if self.watchdog_periods and self._wd_feedback(tag):
+            self._wd_zero(tag)
+            return
         if self._pending is not None:    # the previous cycle never got its setpoint
             ptag, pload, _ = self._pending
             self._pending = None
@@ -174,13 +259,17 @@ class BoardNode:
             self.missing_sp = self.late_sp = self.steps = 0
             self.last_tag = None
             self._pending = None
+            self._wd_reset()
+            self.wd_trips = self.wd_zero_cmds = 0
+            self.wd_log = []
             self.state = P.STATE_RUN
             self._heartbeat(force=True)
         elif state == P.STATE_STOP and prev != P.STATE_STOP:
             self.slots = [None] * P.TAG_MOD
             self.last_tag = None
             self._pending = None
-            if self.state == P.STATE_RUN:
+            self._wd_reset()
+            if self.state in (P.STATE_RUN, P.STATE_FAULT):
                 self.state = P.STATE_STOP
                 self.final_burst()
                 self.runs_done += 1
@@ -203,13 +292,17 @@ class BoardNode:
         on_frame = self.on_frame
         self._heartbeat(force=True)
         t_last = time.monotonic()
+        # free running: the watchdog also counts wall-clock periods (lockstep: only the plant's tags)
+        wd_wall = self.watchdog_periods * self.params.controller.Ts \
+            if self.watchdog_periods and not self.sync else None
+        poll = 0.02 if wd_wall is None else min(0.02, wd_wall / 2)
         gc_was = gc.isenabled()
         gc.collect()
         gc.freeze()            # no collector pauses while serving: the step allocates nothing cyclic
         gc.disable()
         try:
             while not self.stop_event.is_set() and not self._done:
-                msg = recv(0.02 if self._pending is None else min(0.02, self.sync_timeout))
+                msg = recv(poll if self._pending is None else min(poll, self.sync_timeout))
                 now = time.monotonic()
                 if msg is not None:
                     on_frame(msg)
@@ -218,6 +311,10 @@ class BoardNode:
                 if pend is not None and now - pend[2] > self.sync_timeout:
                     self._pending = None
                     self._step(pend[0], None, pend[1], held=True)
+                if wd_wall is not None and self.state == P.STATE_RUN and self._wd_t is not None \
+                        and now - self._wd_t > wd_wall:
+                    self._wd_trip(f"no valid feedback for {(now - self._wd_t) * 1e3:.1f} ms "
+                                  f"(> {self.watchdog_periods} Ts)")
                 if now - self._t_hb >= 0.1:
                     self._heartbeat()
                 if self.idle_timeout is not None and now - t_last > self.idle_timeout:
@@ -233,4 +330,7 @@ class BoardNode:
 
     def stats(self) -> dict:
         return {"steps": self.steps, "missing_sp": self.missing_sp, "late_sp": self.late_sp,
-                "rx": self.rx.stats.as_dict(), "saturation": self.st.counters()}
+                "rx": self.rx.stats.as_dict(), "saturation": self.st.counters(), "tx_errors": self.tx_errors,
+                "watchdog": {"periods": self.watchdog_periods, "recover_periods": self.recover_periods,
+                             "trips": self.wd_trips, "zero_commands": self.wd_zero_cmds,
+                             "state": P.STATE_NAMES[self.state], "log": list(self.wd_log)}}

@@ -28,7 +28,17 @@ A run starts when the host heartbeat changes to RUN (or at once with
 ``stop_event`` is set (SIGINT/SIGTERM); the node then sends a final burst of
 diagnostics and a STOP heartbeat.  The node loop, the codec
 (:mod:`hil.protocol`) and the bus (:mod:`hil.transport`) are separate: any
-object with python-can's ``send``/``recv`` works as ``bus``.
+object with python-can's ``send``/``recv`` works as ``bus``; a send the bus
+refuses (e.g. bus-off) is counted in ``tx_errors``, never fatal.
+
+Command watchdog (docs/faults.md): ``watchdog_periods`` (N, default
+:data:`WATCHDOG_PERIODS`) consecutive cycles without a valid command disable
+the amplifiers: state FAULT (heartbeat at once, ``PD_State``), ``PS_Faults``
+bit :data:`FAULT_AMP_OFF`, and both speed references forced to zero (the
+model's stand-in for "amplifier disabled, holding brake": its speed loops
+bring the motors to standstill and hold them).  ``recover_periods``
+consecutive valid commands re-enable them (state RUN).  ``watchdog_periods=0``
+disables it (commands are then held indefinitely, the old behaviour).
 """
 from __future__ import annotations
 
@@ -46,6 +56,15 @@ from . import protocol as P
 from .params import Params
 
 CLOCKS = ("lockstep", "realtime")
+#: plant watchdog: cycles without a valid command before the amplifiers are disabled.  Twice the
+#: board's (hil.board_node.WATCHDOG_PERIODS = 5): when feedback is lost the board reacts first (zero
+#: commands are valid commands); this one is the last line for a silent board or a lost command
+#: stream, and 10 Ts still bounds the drive's time on a held command (docs/faults.md).
+WATCHDOG_PERIODS = 10
+#: consecutive valid commands before the amplifiers are enabled again
+RECOVER_PERIODS = 10
+#: PS_Faults bit 6: the amplifiers are disabled by the command watchdog
+FAULT_AMP_OFF = 0x40
 
 
 @dataclass
@@ -56,6 +75,9 @@ class PlantCounters:
     deadline_miss: int = 0
     overrun: int = 0          # realtime: cycle work ended after t_k+1
     reanchor: int = 0         # realtime: fell more than 10 periods behind, schedule restarted
+    tx_errors: int = 0        # sends the bus refused (bus-off, full queue)
+    wd_trips: int = 0         # command watchdog: amplifiers disabled
+    wd_off_cycles: int = 0    # cycles integrated with the amplifiers disabled
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -86,7 +108,15 @@ class PlantNode:
                  cmd_timeout: float = 1.0, cmd_deadline: float | None = None, autostart: bool = False,
                  max_cycles: int | None = None, runs: int | None = None, spin_s: float = 2.0e-4,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
-                 idle_timeout: float | None = None, rt_priority: int | None = None):
+                 idle_timeout: float | None = None, rt_priority: int | None = None,
+                 watchdog_periods: int = WATCHDOG_PERIODS, recover_periods: int = RECOVER_PERIODS):
+        for name, v, lo in (("watchdog_periods", watchdog_periods, 0), ("recover_periods", recover_periods, 1)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        self.watchdog_periods = watchdog_periods
+        self.recover_periods = recover_periods
+        self.amp_disabled = False
+        self.wd_log: list[tuple[str, int, str]] = []     # (event, cycle k, reason)
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         self.bus = bus
@@ -135,7 +165,13 @@ class PlantNode:
 
     # ------------------------------------------------------------------ frames
     def _send(self, frame_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        self._send_msg(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+
+    def _send_msg(self, msg) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.counters.tx_errors += 1      # bus-off, full queue: counted, never fatal
 
     def _heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -178,7 +214,7 @@ class PlantNode:
         self._host_state = nib
         if nib == P.STATE_RUN and prev != P.STATE_RUN and self.state != P.STATE_RUN:
             self._start_run = True
-        elif nib == P.STATE_STOP and self.state == P.STATE_RUN:
+        elif nib == P.STATE_STOP and self.state in (P.STATE_RUN, P.STATE_FAULT):
             self._stop_run = True
         return None
 
@@ -217,6 +253,8 @@ class PlantNode:
         self.plant.reset()
         self.counters = PlantCounters()
         self.timing = PlantTiming()
+        self.amp_disabled = False
+        self.wd_log = []
         self._stop_run = False
         self.state = P.STATE_RUN
         self._heartbeat(force=True)
@@ -239,7 +277,7 @@ class PlantNode:
         proto, tx, bus = self.proto, self.tx, self.bus
         plant = self.plant
         Msg = can.Message
-        send = bus.send
+        send = self._send_msg
         recv = bus.recv
         pc = time.perf_counter
         ID_FB, ID_PM, ID_PS = proto.ID_FEEDBACK, proto.ID_MOTOR, proto.ID_STATUS
@@ -254,6 +292,8 @@ class PlantNode:
         stop_ev = self.stop_event
         max_cycles = self.max_cycles
         w1 = w2 = 0.0                 # held command [rad/s]
+        wd_n, wd_r = self.watchdog_periods, self.recover_periods
+        wd_miss = wd_ok = 0           # consecutive cycles without / with a valid command
         snap = None
         s = plant.sample()
         k = 0
@@ -307,12 +347,27 @@ class PlantNode:
                     turnaround.append(pc() - t_fb)
                 w1 = cmd[0] * lsb
                 w2 = cmd[1] * lsb
+            if wd_n:
+                if missing:
+                    wd_miss += 1
+                    wd_ok = 0
+                else:
+                    wd_ok += 1
+                    wd_miss = 0
+                if not self.amp_disabled:
+                    if wd_miss >= wd_n:
+                        self._wd_event(True, k, f"{wd_miss} cycles without a valid command")
+                elif wd_ok >= wd_r:
+                    self._wd_event(False, k, f"{wd_ok} valid commands")
+                if self.amp_disabled:
+                    w1 = w2 = 0.0
+                    cnt.wd_off_cycles += 1
             # 3. status (snapshot of t_k with the command applied, as hil.sim.run_loop records it)
             if k % se == 0:
                 page = (k // se) % 3
                 if page == 0:
                     plant._w = (w1, w2)
-                    snap = (plant.sample(), k, missing)
+                    snap = (plant.sample(), k, int(missing) | (2 if self.amp_disabled else 0))
                 if snap is not None:
                     send(Msg(arbitration_id=ID_PS, is_extended_id=False, data=self._status(page, snap)))
             if k % div_pd == 0:
@@ -328,6 +383,14 @@ class PlantNode:
                     cnt.overrun += 1
                     if not missing:
                         cnt.deadline_miss += 1
+
+    def _wd_event(self, trip: bool, k: int, reason: str) -> None:
+        self.amp_disabled = trip
+        self.state = P.STATE_FAULT if trip else P.STATE_RUN
+        if trip:
+            self.counters.wd_trips += 1
+        self.wd_log.append(("trip" if trip else "recover", k, reason))
+        self._heartbeat(force=True)
 
     def _wait_until(self, t: float) -> None:
         """Realtime: handle frames until shortly before ``t``, then spin to ``t``."""
@@ -379,8 +442,10 @@ class PlantNode:
                 q(v, n)
             if clipped:
                 f |= P.FAULT_CLIPPED
-            if held:
+            if held & 1:
                 f |= P.FAULT_CMD_HELD
+            if held & 2:
+                f |= FAULT_AMP_OFF
             vals = (t1, t2, f)
         return self.tx.pack("PLANT_STATUS", page, *vals)
 
@@ -394,6 +459,8 @@ class PlantNode:
         n = max(c.cycles, 1)
         return {
             "clock": self.clock, "Ts": Ts, "counters": c.as_dict(), "rx": self.rx.stats.as_dict(),
+            "watchdog": {"periods": self.watchdog_periods, "recover_periods": self.recover_periods,
+                         "trips": c.wd_trips, "off_cycles": c.wd_off_cycles, "log": list(self.wd_log)},
             "deadline_miss_rate": c.deadline_miss / n,
             "period_jitter_us": _summary(intervals),
             "period_jitter_abs_us": _summary([abs(x) for x in intervals]),
