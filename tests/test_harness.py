@@ -50,18 +50,29 @@ class Injector:
     def __init__(self, bus):
         self.bus = bus
         self.sent = 0
+        self.last_sp = None
         self.tx = P.Sender(PROTO, ["HOST_SETPOINT", "BOARD_COMMAND"])
 
     def send(self, msg, timeout=None):
-        self.bus.send(msg, timeout)
         if msg.arbitration_id == PROTO.ID_SETPOINT:
             self.sent += 1
+            if self.sent == 600:
+                # skipped counter: a valid setpoint frame whose alive counter jumps by 2
+                ctr, tag, vals = PROTO.unpack("HOST_SETPOINT", bytes(msg.data))
+                msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                  data=PROTO.pack("HOST_SETPOINT", (ctr + 1) & 0xF, tag, vals))
+        self.bus.send(msg, timeout)
+        if msg.arbitration_id == PROTO.ID_SETPOINT:
+            self.last_sp = bytes(msg.data)
             if self.sent == 300:
                 self._inject()
 
     def _inject(self):
         def m(fid, data, **kw):
             return can.Message(arbitration_id=fid, data=data, is_extended_id=kw.get("ext", False))
+        if self.last_sp is not None:
+            self.bus.send(can.Message(arbitration_id=PROTO.ID_SETPOINT, data=self.last_sp,
+                                      is_extended_id=False))                 # stale: the same frame again
         sp = self.tx.pack("HOST_SETPOINT", 9, 0)
         bad = bytearray(sp)
         bad[2] ^= 0x40
@@ -86,6 +97,11 @@ def test_bad_frames_during_a_run_are_counted_in_the_report_and_fail_it(tmp_path)
     nodes = r["nodes"]
     assert nodes["board"]["bad_dlc"] == 1 and nodes["board"]["bad_crc"] == 1
     assert nodes["board"]["unknown_id"] == 1
+    # a copy of a setpoint frame is stale; the frame whose counter jumped is skipped, and the genuine
+    # frame after it then repeats that counter: stale too.  Both setpoints were dropped, the board
+    # held the previous one for those cycles and said so (the shadow followed: still bit-exact)
+    assert nodes["board"]["skipped"] == 1 and nodes["board"]["stale"] == 2
+    assert r["shadow"]["setpoint_held"] == 2 and nodes["board"]["missing_sp"] == 2
     assert nodes["plant"]["bad_crc"] == 1 and nodes["plant"]["unknown_id"] == 1
     failed = {c["name"] for c in r["checks"] if c["ok"] is False}
     assert failed == {"no bad frames on the bus"}
