@@ -334,11 +334,11 @@ class PlantNode:
                 if msg is None:
                     break
                 cmd = self._handle(msg, tag)
-                if cmd is not None or self._stop_run:
+                if cmd is not None or self._stop_run or stop_ev.is_set():
                     break
             missing = cmd is None
-            if self._stop_run and missing:
-                break
+            if missing and (self._stop_run or stop_ev.is_set()):
+                break                      # the run ends here: not a missed command
             if missing:
                 cnt.missing_cmd += 1
                 cnt.deadline_miss += 1

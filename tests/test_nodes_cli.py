@@ -24,9 +24,10 @@ def test_plant_and_board_take_the_can_environment_run_autostart_and_stop_on_sigt
     plant = _start("plant", ch, "--autostart", "--stats", str(stats), env=env)
     try:
         time.sleep(4.0)                       # imports, then cycles in lockstep with the board
-        for p in (plant, board):
+        outs = []
+        for p in (plant, board):              # the plant first: it must not miss the board's last answer
             p.send_signal(signal.SIGTERM)
-        outs = [p.communicate(timeout=30)[0] for p in (plant, board)]
+            outs.append(p.communicate(timeout=30)[0])
     finally:
         for p in (plant, board):
             if p.poll() is None:
