@@ -46,9 +46,10 @@ def add_parser(sub) -> None:
                                    "shadows the integer model and the float reference on the board's inputs, "
                                    "checks every command, computes the drive metrics from the plant status "
                                    "frames and writes report.json, summary.txt and plots.png. By default it "
-                                   "starts a loopback hub (127.0.0.1) and the plant and board as subprocesses; "
-                                   "with --attach it drives nodes (or a real board) already on the bus given by "
-                                   "the python-can options.")
+                                   "starts the plant and board as subprocesses on a loopback transport "
+                                   "(127.0.0.1 only: the udp_loopback bus, or --transport hub); with --attach it "
+                                   "drives nodes (or a real board) already on the bus given by the python-can "
+                                   "options.")
     add_scenario_arguments(p)
     p.add_argument("--transport", choices=("udp", "hub"), default="udp",
                    help="without --attach: how the processes meet on 127.0.0.1: udp = hub-less udp_loopback "
