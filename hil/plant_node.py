@@ -366,7 +366,7 @@ class PlantNode:
             if k % se == 0:
                 page = (k // se) % 3
                 if page == 0:
-                    plant._w = (w1, w2)
+                    plant.hold(w1, w2)
                     snap = (plant.sample(), k, int(missing) | (2 if self.amp_disabled else 0))
                 if snap is not None:
                     send(Msg(arbitration_id=ID_PS, is_extended_id=False, data=self._status(page, snap)))

@@ -264,7 +264,7 @@ def run_loop(params: Params, board_step: Callable[[int, int], tuple[float, float
     for k in range(n):
         c = int(cc[k])
         w1, w2 = board_step(c, encoders.absolute_counts(s.phi_load, bits))
-        plant._w = (float(w1), float(w2))
+        plant.hold(w1, w2)
         s = plant.sample()
         out[k] = (c * lsb, s.phi_load, s.w_load, s.w_m1, s.w_m2, s.i1, s.i2, s.u1, s.u2,
                   s.tau_g1, s.tau_g2, w1, w2)

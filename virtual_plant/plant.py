@@ -60,15 +60,28 @@ class Plant:
         self.k = 0
         self._w = (0.0, 0.0)
 
-    def step(self, w_ref1: float, w_ref2: float) -> PlantSample:
-        """Hold the speed references [rad/s] for one period Ts and integrate; return the new sample."""
+    def hold(self, w_ref1: float, w_ref2: float) -> None:
+        """Apply new speed references [rad/s] now; they are held until the next :meth:`hold`/:meth:`step`.
+
+        :meth:`sample` taken right after shows the voltages the amplifiers apply with them.
+        """
         w1, w2 = float(w_ref1), float(w_ref2)
         if not (np.isfinite(w1) and np.isfinite(w2)):
             raise ValueError(f"speed references must be finite, got {w_ref1!r}, {w_ref2!r}")
+        self._w = (w1, w2)
+
+    @property
+    def w_ref(self) -> tuple[float, float]:
+        """The speed references held now [rad/s]."""
+        return self._w
+
+    def step(self, w_ref1: float, w_ref2: float) -> PlantSample:
+        """Hold the speed references [rad/s] for one period Ts and integrate; return the new sample."""
+        self.hold(w_ref1, w_ref2)
+        w1, w2 = self._w
         m.advance(self.x, w1, w2, self.Ts, self.substeps, self.p, self._work)
         self.k += 1
         self.t = self.k * self.Ts
-        self._w = (w1, w2)
         return self.sample()
 
     def sample(self) -> PlantSample:
