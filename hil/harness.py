@@ -74,8 +74,10 @@ class Host:
     def __init__(self, bus, params: Params, n_cycles: int | None = None, *, recorder: Recorder | None = None,
                  lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
-                 guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None):
+                 guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None,
+                 progress=None):
         self.clock = clock
+        self.progress = progress          # progress(cycles_done, n_cycles), about once a second
         self.poll_s = poll_s
         if not 1 <= lead <= 7:
             raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
@@ -182,6 +184,8 @@ class Host:
         stop_ev = self.stop_event
         poll_s = self.poll_s
         sleep = time.sleep
+        progress = self.progress
+        t_prog = time.monotonic()
         while True:
             if poll_s:
                 # batch mode (threads of one process): drain what is there, then nap, instead of waking
@@ -268,10 +272,15 @@ class Host:
                 rec.board_state = nib
             if now - self._t_hb >= 0.1:
                 self._heartbeat()
+                if progress is not None and now - t_prog >= 1.0:
+                    progress(k_fb + 1, n)
+                    t_prog = now
             if stop_ev.is_set():
                 rec.aborted = "interrupted"
                 break
         rec.t_end = time.time()
+        if progress is not None:
+            progress(min(k_fb + 1, n), n)
         self.finish(rec)
         return rec
 
@@ -565,7 +574,7 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
                    stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                    interface: str = "virtual", bus_kwargs: dict | None = None,
                    bus_wrapper=None, board_factory=None, rt_priority: int | None = None,
-                   poll_s: float | None = None) -> BenchResult:
+                   poll_s: float | None = None, progress=None) -> BenchResult:
     """All three nodes as threads of this process on one python-can bus (default ``virtual``).
 
     Hooks for fault injection: ``bus_wrapper(bus, role)`` may wrap each node's bus
@@ -602,7 +611,7 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
         for t in threads:
             t.start()
         host = Host(buses[2], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop, clock=clock,
-                    poll_s=poll_s)
+                    poll_s=poll_s, progress=progress)
         rec = host.run()
     finally:
         node_stop.set()
@@ -621,14 +630,14 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
 def run_attached(bus, params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep",
                  n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                  stop_event: threading.Event | None = None, plant_stats_path: str | Path | None = None,
-                 max_miss_rate: float = 1e-3, start_timeout: float = 20.0) -> BenchResult:
+                 max_miss_rate: float = 1e-3, start_timeout: float = 20.0, progress=None) -> BenchResult:
     """Drive nodes already on ``bus`` (any python-can bus; a real board too)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(out_dir / "bus") if record else None
     try:
         host = Host(bus, params, n_cycles, recorder=recorder, lead=lead, stop_event=stop_event,
-                    start_timeout=start_timeout, clock=clock)
+                    start_timeout=start_timeout, clock=clock, progress=progress)
         rec = host.run()
     except BaseException:
         if recorder is not None:
@@ -666,7 +675,7 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
                      n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                      stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                      status_every: int | None = None, hub_url: str | None = None,
-                     rt_priority: int | None = None, transport: str = "udp") -> BenchResult:
+                     rt_priority: int | None = None, transport: str = "udp", progress=None) -> BenchResult:
     """Plant and board as separate processes, on a loopback transport (127.0.0.1 only).
 
     ``transport="udp"``: the hub-less ``udp_loopback`` bus (fastest); ``"hub"``: the
@@ -709,7 +718,7 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
         try:
             res = run_attached(bus, params, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record,
                                report=report, stop_event=stop_event, plant_stats_path=stats_path,
-                               max_miss_rate=max_miss_rate, start_timeout=60.0)
+                               max_miss_rate=max_miss_rate, start_timeout=60.0, progress=progress)
         finally:
             bus.shutdown()
         for p in procs:

@@ -6,7 +6,7 @@ import time
 
 from .. import protocol as P
 from ..recorder import graceful_signals
-from .run import add_scenario_arguments, report_and_exit, scenario_params
+from .run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
 
 
 def add_parser(sub) -> None:
@@ -29,13 +29,17 @@ def run(args) -> int:
     print(f"demo: {n} cycles ({n * params.controller.Ts:.1f} s simulated), {args.clock}, compensator "
           f"{params.controller.compensator}, virtual bus in one process ...", flush=True)
     t0 = time.perf_counter()
+    bar, progress = progress_bar("demo")
     with graceful_signals() as stop:
         try:
             res = harness.run_in_process(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                                          record=not args.no_record, stop_event=stop,
-                                         max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority)
+                                         max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
+                                         progress=progress)
         except harness.BenchError as e:
             print(f"backlash-hil demo: {e}", file=sys.stderr)
             return 2
+        finally:
+            bar.close()
     print(f"demo: done in {time.perf_counter() - t0:.1f} s wall")
     return report_and_exit(res, args.out)

@@ -63,6 +63,18 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def progress_bar(desc: str):
+    """A tqdm bar on stderr and the ``progress(done, total)`` callback that drives it."""
+    from tqdm import tqdm
+    bar = tqdm(total=1, unit="cycle", unit_scale=True, file=sys.stderr, desc=desc, mininterval=1.0)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = max(0, done)
+        bar.refresh()
+    return bar, progress
+
+
 def report_and_exit(res, out) -> int:
     sys.stdout.write(open(res.files["summary"]).read() if "summary" in res.files else "")
     print(f"report: {out}/report.json, {out}/summary.txt" + (f", {res.files['png']}" if "png" in res.files else ""))
@@ -74,6 +86,7 @@ def report_and_exit(res, out) -> int:
 def run(args) -> int:
     from .. import harness
     params = scenario_params(args)
+    bar, progress = progress_bar("run")
     with graceful_signals() as stop:
         try:
             if args.attach:
@@ -82,15 +95,17 @@ def run(args) -> int:
                     res = harness.run_attached(bus, params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
                                                max_miss_rate=args.max_miss_rate,
-                                               start_timeout=args.start_timeout)
+                                               start_timeout=args.start_timeout, progress=progress)
                 finally:
                     bus.shutdown()
             else:
                 res = harness.run_subprocesses(params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
                                                max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
-                                               transport=args.transport)
+                                               transport=args.transport, progress=progress)
         except harness.BenchError as e:
             print(f"backlash-hil run: {e}", file=sys.stderr)
             return 2
+        finally:
+            bar.close()
     return report_and_exit(res, args.out)
