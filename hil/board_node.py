@@ -26,8 +26,9 @@ one, the rejected feedback frames since the last valid one, and (free running,
 ``sync=False``) the wall clock in units of Ts.  At ``watchdog_periods`` (N,
 default :data:`WATCHDOG_PERIODS`) it trips: state FAULT (heartbeat sent at
 once, ``BS_State``), every command is then zero (``CMD_FLAG_WATCHDOG``) and the
-controller is frozen.  After ``recover_periods`` consecutive valid feedbacks
-it resets the controller (no wound-up integrator) and returns to RUN.
+controller is frozen (no step: its integrator and lags keep their values, so
+nothing winds up).  After ``recover_periods`` consecutive valid feedbacks it
+resumes from that state and returns to RUN.
 ``watchdog_periods=0`` disables it.
 """
 from __future__ import annotations
@@ -194,8 +195,7 @@ class BoardNode:
             return False
         self._wd_ok = self._wd_ok + 1 if ok_run or self._wd_ok == 0 else 1
         if self._wd_ok >= self.recover_periods:
-            board_reset(self.st)          # restart the position loop from the present error
-            self.state = P.STATE_RUN
+            self.state = P.STATE_RUN      # resume: the controller state was frozen, not wound up
             self.wd_log.append(("recover", self.steps, f"{self._wd_ok} valid feedbacks"))
             self._heartbeat(force=True)
             return False

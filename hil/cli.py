@@ -18,6 +18,7 @@ COMMANDS = [
     "hil.commands.vectors",
     "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
     "hil.commands.bridge",
+    "hil.commands.faults",
 ]
 
 

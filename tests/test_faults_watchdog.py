@@ -108,7 +108,7 @@ def test_board_trips_on_a_feedback_gap_sends_zeros_and_recovers(board):
     # cycles 11 (the trip) .. 14: zero commands flagged; the 5th valid feedback (cycle 15) recovers
     assert [(c[1], c[2]) for c in cmds[:4]] == [(t, (0, 0, CMD_FLAG_WATCHDOG)) for t in range(11, 15)]
     assert node.state == P.STATE_RUN and node.wd_log[-1] == ("recover", 4, "5 valid feedbacks")
-    model = board_init(coeffs)                         # recovery restarts the controller from rest
+    # recovery resumes the controller from the state frozen at the trip (4 steps done before it)
     assert cmds[4][1] == 15 and cmds[4][2][:2] == board_step(model, coeffs, phi, load)
     assert cmds[4][2][2] & CMD_FLAG_WATCHDOG == 0
     # the trip and the recovery were announced at once with a heartbeat each
