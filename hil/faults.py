@@ -344,7 +344,7 @@ class Babbler:
                     self.bus.send(can.Message(arbitration_id=f.babble_id, is_extended_id=False,
                                               data=bytes(rng.getrandbits(8) for _ in range(8))))
                     self.sent += 1
-                self.plan.stats[self.index].hit(k)
+                    self.plan.stats[self.index].hit(k)
             elif self.clock.cycle == last or not f.in_window(k):
                 time.sleep(2e-4)
 
@@ -489,8 +489,9 @@ RECOVER_TOL_MDEG = 2.0
 #: safe: the applied speed references never exceed the fault-free run's largest by more than this factor
 RUNAWAY_FACTOR = 1.25
 #: safe: at the end of every watchdog stop longer than STOP_SETTLE cycles both motors are below
-#: MOTOR_REST of rated speed and the load is not faster than when the stop began (nothing drives it;
-#: the antenna's inertia coasts on, braked by friction and the stopped motors)
+#: MOTOR_REST of rated speed, and the load is either no faster than when the stop began (nothing
+#: drives it: the antenna's inertia coasts on, braked by friction and the stopped motors) or has moved
+#: less than the gear play since (elastic energy in the gears may still nudge it)
 STOP_SETTLE = 20
 MOTOR_REST = 0.01
 MDEG = 1e3 * 180.0 / math.pi
@@ -561,6 +562,7 @@ def assess(run: FaultRun, params, baseline: FaultRun | None = None) -> dict:
     out["final_board_fault"] = bool(pr.board_fault[-1]) if pr.board_fault else None
     # the watchdog stops: motors at rest, load within the backlash
     omega_rated = params.plant.omega_rated
+    backlash = math.radians(params.plant.backlash_deg)
     stops = []
     for a, b in _stops(pr.plant_off):
         if b - a >= STOP_SETTLE:
@@ -568,7 +570,8 @@ def assess(run: FaultRun, params, baseline: FaultRun | None = None) -> dict:
                           "load_moved_mdeg": abs(pr.phi_load[b] - pr.phi_load[a]) * MDEG,
                           "w_load_start": pr.w_load[a], "w_load_end": pr.w_load[b],
                           "held": pr.w_motor[b] < MOTOR_REST * omega_rated
-                          and abs(pr.w_load[b]) <= abs(pr.w_load[a]) * 1.05 + 1e-6})
+                          and (abs(pr.w_load[b]) <= abs(pr.w_load[a]) * 1.05 + 1e-6
+                               or abs(pr.phi_load[b] - pr.phi_load[a]) < backlash)})
     out["stops"] = stops
     out["w_ref_max"] = max(pr.w_ref[j0:], default=0.0)
     out["safe"] = out["recovered"] = out["worst_dev_mdeg"] = None
