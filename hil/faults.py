@@ -195,11 +195,18 @@ class FaultyBus:
         if role not in NODES:
             raise ValueError(f"role must be one of {NODES}, got {role!r}")
         self.bus = bus
-        self.plan = plan
         self.role = role
         self.clock = clock
         self.proto = P.default_protocol()
         self.channel_info = f"faulty({getattr(bus, 'channel_info', type(bus).__name__)})"
+        self.lost_rx = 0
+        self.refused_tx = 0
+        self.set_plan(plan)
+
+    def set_plan(self, plan: FaultPlan) -> None:
+        """Disturb from now on as ``plan`` says (an empty plan passes every frame unchanged)."""
+        role = self.role
+        self.plan = plan
         mine = [i for i, f in enumerate(plan.faults) if f.sender == role]
         self._msg_faults: dict[int, list[int]] = {}
         for i in mine:
@@ -211,8 +218,6 @@ class FaultyBus:
         self._reorder: dict[int, can.Message] = {}             # id -> held frame
         self._frozen: dict[int, int] = {}                      # fault index -> frozen counter
         self._jump: dict[int, int] = {}                        # frame id -> counter offset
-        self.lost_rx = 0
-        self.refused_tx = 0
 
     # ------------------------------------------------------------------ python-can interface
     def _off(self) -> int | None:

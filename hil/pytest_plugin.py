@@ -12,7 +12,8 @@ with ``-p no:backlash_hil``).  Fixtures, all function-scoped, every one named ``
 ``hil_board``      a running :class:`hil.board_node.BoardNode` (the integer firmware model) or,
                    with ``--hil-board external``, an :class:`ExternalBoard` (a real board, or
                    one in another process, is expected on the channel)
-``hil_harness``    :class:`Harness`: ``run("harmonic", cycles=N) -> hil.harness.BenchResult``
+``hil_harness``    :class:`Harness`: ``run("harmonic", cycles=N) -> hil.harness.BenchResult``;
+                   ``run(..., faults=[hil.faults.Fault(...)])`` injects faults (docs/faults.md)
 =================  =====================================================================
 
 Example (see docs/pytest-plugin section in docs/socketcan-ci.md)::
@@ -62,6 +63,7 @@ class HilConfig:
     clock: str = "lockstep"
     start_timeout: float = 20.0
     bus_kwargs: dict = dataclasses.field(default_factory=dict)
+    cmd_timeout: float = 1.0          # lockstep plant: wait this long for a command (lower it for fault runs)
 
     def __post_init__(self):
         if self.board not in BOARD_KINDS:
@@ -150,12 +152,33 @@ def hil_bus(hil_config, hil_channel):
     bus.shutdown()
 
 
+class _FaultContext:
+    """The cycle clock and the fault wrappers of one test's buses (empty plan until a run asks)."""
+
+    def __init__(self):
+        from .faults import CycleClock, FaultPlan
+        self.clock = CycleClock()
+        self.empty = FaultPlan([])
+        self.buses = {}
+
+    def wrap(self, bus, role: str):
+        from .faults import FaultyBus
+        fb = FaultyBus(bus, self.empty, role, self.clock)
+        self.buses[role] = fb
+        return fb
+
+
+@pytest.fixture
+def _hil_faults():
+    return _FaultContext()
+
+
 class _NodeThread:
     """A node's ``serve()`` in a daemon thread on its own bus; errors are kept to fail the test."""
 
-    def __init__(self, make_node, cfg: HilConfig, channel: str):
+    def __init__(self, make_node, cfg: HilConfig, channel: str, faults: _FaultContext, role: str):
         self.stop = threading.Event()
-        self.bus = _open(cfg, channel)
+        self.bus = faults.wrap(_open(cfg, channel), role)
         try:
             self.node = make_node(self.bus, self.stop)
         except BaseException:
@@ -184,24 +207,26 @@ class _NodeThread:
 
 
 @pytest.fixture
-def hil_plant(hil_config, hil_params, hil_channel):
+def hil_plant(hil_config, hil_params, hil_channel, _hil_faults):
     """The virtual plant on the bench channel (waits for the harness's RUN)."""
     from .plant_node import PlantNode
-    t = _NodeThread(lambda bus, stop: PlantNode(bus, hil_params, hil_config.clock, stop_event=stop),
-                    hil_config, hil_channel)
+    t = _NodeThread(lambda bus, stop: PlantNode(bus, hil_params, hil_config.clock, stop_event=stop,
+                                                cmd_timeout=hil_config.cmd_timeout),
+                    hil_config, hil_channel, _hil_faults, "plant")
     yield t.node
     t.close()
 
 
 @pytest.fixture
-def hil_board(hil_config, hil_params, hil_channel):
+def hil_board(hil_config, hil_params, hil_channel, _hil_faults):
     """The integer board model on the bench channel, or an :class:`ExternalBoard` placeholder."""
     if hil_config.board == "external":
         yield ExternalBoard(hil_config.interface, hil_channel)
         return
     from .board_node import BoardNode
     t = _NodeThread(lambda bus, stop: BoardNode(bus, hil_params, sync=hil_config.clock == "lockstep",
-                                                stop_event=stop), hil_config, hil_channel)
+                                                stop_event=stop), hil_config, hil_channel,
+                    _hil_faults, "board")
     yield t.node
     t.close()
 
@@ -209,7 +234,10 @@ def hil_board(hil_config, hil_params, hil_channel):
 class Harness:
     """The harness on the bench channel: runs scenarios against the plant and board fixtures."""
 
-    def __init__(self, cfg: HilConfig, params, bus, out_dir: Path, plant, board):
+    def __init__(self, cfg: HilConfig, params, bus, out_dir: Path, plant, board,
+                 faults: _FaultContext | None = None, channel: str | None = None):
+        self.faults = faults
+        self.channel = channel
         self.config = cfg
         self.params = params
         self.bus = bus
@@ -228,9 +256,12 @@ class Harness:
         raise ValueError(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")
 
     def run(self, scenario: str = "harmonic", cycles: int | None = None, *, record: bool = True,
-            report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3):
+            report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3, faults=None, seed: int = 1):
         """One run of ``scenario`` for ``cycles`` control cycles (default: ``[guidance] periods``).
 
+        ``faults``: :class:`hil.faults.Fault` list (or a ``FaultPlan``) injected into the
+        plant's, board's and harness's frames during this run (cycles count from the run's
+        start); ``results["faults"]`` then holds the injection counts and the watchdogs' logs.
         Returns :class:`hil.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
         raises :class:`hil.harness.BenchError` if the nodes are not there.
         """
@@ -238,9 +269,42 @@ class Harness:
         params = self.scenario_params(scenario)
         self.runs += 1
         out = self.out_dir / f"run{self.runs}-{scenario}"
-        return run_attached(self.bus, params, out, clock=self.config.clock, n_cycles=cycles, lead=lead,
-                            record=record, report=report, max_miss_rate=max_miss_rate,
-                            start_timeout=self.config.start_timeout)
+        plan, babblers = self._arm(faults, seed)
+        try:
+            res = run_attached(self.bus, params, out, clock=self.config.clock, n_cycles=cycles, lead=lead,
+                               record=record, report=report, max_miss_rate=max_miss_rate,
+                               start_timeout=self.config.start_timeout)
+        finally:
+            for b in babblers:
+                b.close()
+            if self.faults is not None:
+                for fb in self.faults.buses.values():
+                    fb.set_plan(self.faults.empty)
+        if plan is not None:
+            info = {"injected": plan.report(), "seed": seed}
+            for name, node in (("plant", self.plant), ("board", self.board)):
+                if hasattr(node, "wd_log"):
+                    info[name] = {"watchdog_log": list(node.wd_log)}
+            res.results["faults"] = info
+        return res
+
+    def _arm(self, faults, seed):
+        if not faults:
+            return None, []
+        from .faults import Babbler, FaultPlan
+        if self.faults is None:
+            raise ValueError("this harness has no fault wrappers")
+        plan = faults if isinstance(faults, FaultPlan) else FaultPlan(faults, seed=seed)
+        for f in plan.faults:
+            if f.sender == "board" and isinstance(self.board, ExternalBoard):
+                raise ValueError(f"cannot inject {f.describe()}: the board is external (only the plant's "
+                                 f"and the harness's frames can be disturbed)")
+        self.faults.clock.cycle = -1          # the plant numbers the run's cycles from 0
+        for fb in self.faults.buses.values():
+            fb.set_plan(plan)
+        babblers = [Babbler(_open(self.config, self.channel), f, plan, i, self.faults.clock).start()
+                    for i, f in enumerate(plan.faults) if f.kind == "babble"]
+        return plan, babblers
 
     @staticmethod
     def explain(res) -> str:
@@ -250,8 +314,9 @@ class Harness:
 
 
 @pytest.fixture
-def hil_harness(hil_config, hil_params, hil_channel, hil_plant, hil_board, tmp_path):
+def hil_harness(hil_config, hil_params, hil_channel, hil_plant, hil_board, tmp_path, _hil_faults):
     """:class:`Harness` with the plant and board fixtures running; output under ``tmp_path``."""
-    bus = _open(hil_config, hil_channel)
-    yield Harness(hil_config, hil_params, bus, tmp_path / "hil", hil_plant, hil_board)
+    bus = _hil_faults.wrap(_open(hil_config, hil_channel), "host")
+    yield Harness(hil_config, hil_params, bus, tmp_path / "hil", hil_plant, hil_board, _hil_faults,
+                  hil_channel)
     bus.shutdown()

@@ -80,3 +80,36 @@ def test_plugin_can_be_disabled(pytester):
     r = pytester.runpytest_subprocess("-q", "-p", "no:backlash_hil")
     r.assert_outcomes(errors=1)
     r.stdout.fnmatch_lines(["*fixture 'hil_harness' not found*"])
+
+
+def test_harness_run_injects_faults(pytester):
+    pytester.makepyfile(test_fault="""
+        import pytest
+        from hil.faults import Fault
+
+        @pytest.fixture
+        def hil_config(hil_config):
+            return hil_config.replace(cmd_timeout=0.05)
+
+        def test_crc_burst_trips_the_watchdogs(hil_harness):
+            burst = Fault("corrupt_crc", "PLANT_FEEDBACK", start=200, stop=230)
+            res = hil_harness.run("harmonic", cycles=600, faults=[burst])
+            f = res.results["faults"]
+            assert f["injected"][0]["injected"] == 30
+            assert res.results["nodes"]["board"]["bad_crc"] == 30
+            assert [e for e, *_ in f["plant"]["watchdog_log"]] == ["trip", "recover"]
+            assert [e for e, *_ in f["board"]["watchdog_log"]] == ["trip", "recover"]
+            assert not res.passed
+            again = hil_harness.run("harmonic", cycles=300)       # the wrappers pass everything again
+            assert "faults" not in again.results
+            assert again.results["shadow"]["checked"] == 300
+
+        def test_external_board_frames_cannot_be_disturbed(hil_harness, hil_config):
+            assert hil_config.board == "external"
+            with pytest.raises(ValueError, match="the board is external"):
+                hil_harness.run("harmonic", cycles=10, faults=[Fault("drop", "BOARD_COMMAND", rate=0.1)])
+    """)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "-k", "crc_burst")
+    r.assert_outcomes(passed=1)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "-k", "external", "--hil-board", "external")
+    r.assert_outcomes(passed=1)
