@@ -437,7 +437,7 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
         probe.errors.append(sum(v for n, v in c.items()))
         probe.phi_load.append(s.phi_load)
         probe.w_load.append(s.w_load)
-        w = plant.plant._w
+        w = plant.plant.w_ref
         probe.w_ref.append(max(abs(w[0]), abs(w[1])))
         probe.w_motor.append(max(abs(s.w_m1), abs(s.w_m2)))
         probe.plant_off.append(plant.amp_disabled)
