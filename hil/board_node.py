@@ -24,7 +24,7 @@ Feedback watchdog (docs/faults.md): while RUN, the board counts the control
 periods without a valid ``PLANT_FEEDBACK``: the tag gap seen at the next valid
 one, the rejected feedback frames since the last valid one, and (free running,
 ``sync=False``) the wall clock in units of Ts.  At ``watchdog_periods`` (N,
-default :data:`WATCHDOG_PERIODS`) it trips: state FAULT (heartbeat sent at
+default ``params.watchdog.board_periods``) it trips: state FAULT (heartbeat sent at
 once, ``BS_State``), every command is then zero (``CMD_FLAG_WATCHDOG``) and the
 controller is frozen (no step: its integrator and lags keep their values, so
 nothing winds up).  After ``recover_periods`` consecutive valid feedbacks it
@@ -42,15 +42,11 @@ from firmware_model.board_q import board_init, board_reset, board_step, compile_
 from firmware_model.design import compensator_code
 
 from . import protocol as P
-from .params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params
+from .params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params, Watchdog
 
-#: board watchdog: periods without valid feedback before the commands go to zero.  5 tolerates one
-#: lost or corrupted frame (which costs the receiver 2 periods: the frame after it re-synchronises the
-#: alive counter) and a second one close behind it, and bounds the time the drive runs on stale
-#: commands to 5 Ts (docs/faults.md).
-WATCHDOG_PERIODS = 5
-#: consecutive valid feedbacks before the board leaves FAULT (as many as it took to trip)
-RECOVER_PERIODS = 5
+#: default board watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
+WATCHDOG_PERIODS = Watchdog().board_periods
+RECOVER_PERIODS = Watchdog().board_recover
 #: CMD_Flags bit 3: the command is the watchdog's zero, not the controller's output
 CMD_FLAG_WATCHDOG = 0x08
 
@@ -68,7 +64,11 @@ class BoardNode:
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None,
-                 watchdog_periods: int = WATCHDOG_PERIODS, recover_periods: int = RECOVER_PERIODS):
+                 watchdog_periods: int | None = None, recover_periods: int | None = None):
+        if watchdog_periods is None:
+            watchdog_periods = params.watchdog.board_periods
+        if recover_periods is None:
+            recover_periods = params.watchdog.board_recover
         for name, v in (("watchdog_periods", watchdog_periods), ("recover_periods", recover_periods)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "recover_periods" and v < 1):
                 raise ValueError(f"{name} must be an integer >= {0 if name == 'watchdog_periods' else 1}, "

@@ -8,6 +8,7 @@ itself and names the offending parameter:
     [interface]   Interface   encoder resolution and the speed-word scaling (the wire facts)
     [guidance]    Guidance    phi_c = A sin(w t)
     [sim]         SimSettings integration step and run length
+    [watchdog]    Watchdog    node watchdog periods (CAN/serial bench)
 
 Every number has exactly one home here; modules receive the values they need
 as arguments (the firmware never imports the plant, nor the plant the firmware).
@@ -103,12 +104,39 @@ class SimSettings:
 
 
 @dataclass(frozen=True)
+class Watchdog:
+    """Node watchdogs, in control periods (docs/faults.md; 0 disables a watchdog).
+
+    board: periods without valid feedback before the board's commands go to zero.  5
+    tolerates one lost or corrupted frame (it costs the receiver 2 periods: the frame after it
+    re-synchronises the alive counter) and a second one close behind, and bounds the time the
+    drive runs on stale commands to 5 Ts.  plant: periods without a valid command before the
+    amplifiers are disabled: twice the board's, so the board reacts first when feedback is
+    lost (its zero commands are valid commands); the plant's is the last line for a silent
+    board.  *_recover: consecutive valid frames before leaving the fault (as many as it took
+    to trip).
+    """
+    board_periods: int = 5
+    board_recover: int = 5
+    plant_periods: int = 10
+    plant_recover: int = 10
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            lo = 1 if f.name.endswith("recover") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 100_000:
+                raise ValueError(f"parameter watchdog.{f.name} must be an integer in {lo}..100000, got {v!r}")
+
+
+@dataclass(frozen=True)
 class Params:
     plant: PlantParams = field(default_factory=PlantParams)
     controller: ControllerDesign = field(default_factory=ControllerDesign)
     interface: Interface = field(default_factory=Interface)
     guidance: Guidance = field(default_factory=Guidance)
     sim: SimSettings = field(default_factory=SimSettings)
+    watchdog: Watchdog = field(default_factory=Watchdog)
 
     # ----- derived interface facts used by several nodes -----
     @property

@@ -32,7 +32,7 @@ object with python-can's ``send``/``recv`` works as ``bus``; a send the bus
 refuses (e.g. bus-off) is counted in ``tx_errors``, never fatal.
 
 Command watchdog (docs/faults.md): ``watchdog_periods`` (N, default
-:data:`WATCHDOG_PERIODS`) consecutive cycles without a valid command disable
+``params.watchdog.plant_periods``) consecutive cycles without a valid command disable
 the amplifiers: state FAULT (heartbeat at once, ``PD_State``), ``PS_Faults``
 bit :data:`FAULT_AMP_OFF`, and both speed references forced to zero (the
 model's stand-in for "amplifier disabled, holding brake": its speed loops
@@ -53,16 +53,12 @@ from virtual_plant import encoders
 from virtual_plant.plant import Plant
 
 from . import protocol as P
-from .params import Params
+from .params import Params, Watchdog
 
 CLOCKS = ("lockstep", "realtime")
-#: plant watchdog: cycles without a valid command before the amplifiers are disabled.  Twice the
-#: board's (hil.board_node.WATCHDOG_PERIODS = 5): when feedback is lost the board reacts first (zero
-#: commands are valid commands); this one is the last line for a silent board or a lost command
-#: stream, and 10 Ts still bounds the drive's time on a held command (docs/faults.md).
-WATCHDOG_PERIODS = 10
-#: consecutive valid commands before the amplifiers are enabled again
-RECOVER_PERIODS = 10
+#: default plant watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
+WATCHDOG_PERIODS = Watchdog().plant_periods
+RECOVER_PERIODS = Watchdog().plant_recover
 #: PS_Faults bit 6: the amplifiers are disabled by the command watchdog
 FAULT_AMP_OFF = 0x40
 
@@ -109,7 +105,11 @@ class PlantNode:
                  max_cycles: int | None = None, runs: int | None = None, spin_s: float = 2.0e-4,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  idle_timeout: float | None = None, rt_priority: int | None = None,
-                 watchdog_periods: int = WATCHDOG_PERIODS, recover_periods: int = RECOVER_PERIODS):
+                 watchdog_periods: int | None = None, recover_periods: int | None = None):
+        if watchdog_periods is None:
+            watchdog_periods = params.watchdog.plant_periods
+        if recover_periods is None:
+            recover_periods = params.watchdog.plant_recover
         for name, v, lo in (("watchdog_periods", watchdog_periods, 0), ("recover_periods", recover_periods, 1)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")

@@ -57,3 +57,22 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("[plant\n")
     with pytest.raises(ValueError, match="not valid TOML"):
         Params.load(bad)
+
+
+def test_watchdog_periods_come_from_the_parameters():
+    import can
+
+    from hil.board_node import BoardNode
+    from hil.plant_node import PlantNode
+    p = Params.loads("[watchdog]\nboard_periods = 7\nplant_periods = 0\nplant_recover = 3\n")
+    bus = can.Bus(interface="virtual", channel="test-watchdog-params")
+    try:
+        b = BoardNode(bus, p)
+        pl = PlantNode(bus, p)
+        assert (b.watchdog_periods, b.recover_periods) == (7, 5)
+        assert (pl.watchdog_periods, pl.recover_periods) == (0, 3)
+        assert BoardNode(bus, p, watchdog_periods=2).watchdog_periods == 2   # explicit argument wins
+    finally:
+        bus.shutdown()
+    with pytest.raises(ValueError, match=r"watchdog\.board_recover"):
+        Params.loads("[watchdog]\nboard_recover = 0\n")
