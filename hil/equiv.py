@@ -526,14 +526,14 @@ def format_report(res: dict) -> str:
     d = ol["declared_ranges"]
     L.append(f"open loop: {len(ol['runs'])} stimuli, <= {d['n_steps_max']} steps each, |theta| <= "
              f"{d['theta_max_counts']} counts, |phi_c| <= {d['guidance_max_counts']} counts")
-    L.append(f"  {'signal':<6} {'max err':>22} {'rms err':>22} {'abs_tol':>10} {'rel_tol':>9}  worst case")
+    L.append(f"  {'signal':<6} {'max err':<25} {'rms err':<25} {'abs_tol':>10} {'rel_tol':>9}  worst case")
 
     def sig_line(name, s):
         w = s["worst"]
         where = (f"{w.get('run')} t={w.get('t_s', 0):.4f}s phi_c={w.get('phi_c_counts')} phi_l={w.get('phi_l_counts')}"
                  if w else "-")
-        return (f"  {name:<6} {s['max_err']:9.4g} {s['unit']:<5}{s['max_err_phys']:8.3g} {s['phys_unit']:<4} "
-                f"{s['rms_err']:9.3g} {s['unit']:<5}{s['rms_err_phys']:8.3g} {s['phys_unit']:<4}"
+        return (f"  {name:<6} {s['max_err']:9.4g} {s['unit']:<6} {s['max_err_phys']:8.3g} {s['phys_unit']:<4} "
+                f"{s['rms_err']:9.3g} {s['unit']:<6} {s['rms_err_phys']:8.3g} {s['phys_unit']:<4}"
                 f"{s['abs_tol']:10.4g} {s['rel_tol']:9.2g}  {'PASS' if s['pass'] else 'FAIL'}  {where}")
     for name, s in ol["signals"].items():
         L.append(sig_line(name, s))
