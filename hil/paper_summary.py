@@ -51,12 +51,14 @@ def claims(results: dict) -> list[dict]:
         f"peak mutual {bias['mutual_peak_pct']:.2f} % vs peak net load torque {bias['load_torque_peak_pct']:.2f} % "
         f"(of one motor's rated output torque); opposition {100 * bias['opp_fraction']:.0f} % of the time",
         bias["mutual_peak_pct"] > bias["load_torque_peak_pct"])
+    pk_b = max(bias["torque1_peak_pct"], bias["torque2_peak_pct"])
+    pk_i = max(ideal["torque1_peak_pct"], ideal["torque2_peak_pct"])
     add("Bias: one channel develops almost twice the required torque",
         "Sec. 6, Fig. 6b",
-        f"peak motor torque {max(bias['torque1_peak_pct'], bias['torque2_peak_pct']):.2f} % vs ideal "
-        f"{max(ideal['torque1_peak_pct'], ideal['torque2_peak_pct']):.2f} % of rated (ratio "
-        f"{max(bias['torque1_peak_pct'], bias['torque2_peak_pct']) / max(ideal['torque1_peak_pct'], ideal['torque2_peak_pct']):.2f})",
-        "see ratio", "Ratio of the biased drive's peak motor torque to the ideal drive's (same guidance).")
+        f"peak motor torque {pk_b:.2f} % vs ideal {pk_i:.2f} % of rated (ratio {pk_b / pk_i:.2f})",
+        1.6 <= pk_b / pk_i <= 2.4,
+        "'The required torque' read as the ideal drive's peak motor torque on the same guidance; "
+        "'almost twice' tested as a ratio in 1.6..2.4.")
     add("Bias: efficiency does not exceed 30 % (40 % in Sec. 6) in steady motion",
         "Fig. 6c; Sec. 6", f"eta_el = {100 * bias['eta_el']:.1f} % (eta_reg {100 * bias['eta_reg']:.1f} %)",
         bias["eta_el"] <= 0.40,
