@@ -50,7 +50,11 @@ class BenchError(RuntimeError):
 
 @dataclass
 class HostRecord:
-    """What the host saw during one run (cycle indices k unwrapped from the 4-bit tags)."""
+    """What the host saw during one run.
+
+    Cycle indices k are unwrapped from the 4-bit tags and re-anchored on the 16-bit
+    ``PS_Cycle`` of ``PLANT_STATUS`` page 0 (see :meth:`Host._reanchor`).
+    """
     n_cycles: int
     setpoints: list                                  # phi_c counts streamed, index k
     fb: dict = field(default_factory=dict)           # k -> (load counts, bus timestamp)
@@ -66,6 +70,10 @@ class HostRecord:
     sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
     plant_state: int | None = None
     board_state: int | None = None
+    # cycles whose streamed setpoint is not the guidance's: after a re-anchor, the setpoints streamed
+    # under the lost count (k -> counts the board received for cycle k)
+    sp_streamed: dict = field(default_factory=dict)
+    reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
 
 
 class Host:
@@ -179,6 +187,10 @@ class Host:
         rec.t_start = time.time()
         k_fb = -1
         last_cmd_k = -1
+        # re-anchoring on PS_Cycle: the feedback cycles filed since the last PS_Cycle that agreed,
+        # and the first command filed since then
+        since: list = []
+        cmd_i0 = 0
         snap = None
         t_last = time.monotonic()
         stop_ev = self.stop_event
@@ -223,6 +235,9 @@ class Host:
                 else:
                     k_fb += ((nib - k_fb) & 0xF) or 16
                 fb[k_fb] = (vals[0], msg.timestamp)
+                since.append(k_fb)
+                if len(since) > 512:      # no PS_Cycle for long (status frames lost): keep the recent past
+                    del since[:256]
                 if realtime:
                     # the plant runs on without us: never stream a setpoint for a cycle it has probably
                     # passed (a tag 9..15 cycles behind the board would alias to 'ahead'); the board holds
@@ -254,6 +269,14 @@ class Host:
                     d = (vals[2] - ref) & 0xFFFF
                     ks = ref + (d - 0x10000 if d >= 0x8000 else d)
                     snap = [ks, vals[0], vals[1]]
+                    if k_fb >= 0:
+                        lost = ((ks - k_fb) >> 4) << 4 if ks - k_fb >= 16 else 0
+                        if lost:
+                            last_cmd_k = self._reanchor(rec, since, cmd_i0, lost, last_cmd_k, sp_next, ks)
+                            k_fb += lost
+                            sp_next += lost
+                        since = [k_fb]
+                        cmd_i0 = len(cmd)
                 elif snap is not None and nib == 1 and len(snap) == 3:
                     snap += vals
                 elif snap is not None and nib == 2 and len(snap) == 6:
@@ -283,6 +306,40 @@ class Host:
             progress(min(k_fb + 1, n), n)
         self.finish(rec)
         return rec
+
+    def _reanchor(self, rec: HostRecord, since: list, cmd_i0: int, lost: int, last_cmd_k: int,
+                  sp_next: int, ks: int) -> int:
+        """The plant's ``PS_Cycle`` says the count is ``lost`` (a multiple of 16) cycles behind: move.
+
+        A 4-bit tag cannot tell a silence of more than 15 periods from a shorter one: the
+        count then lags the plant's by a multiple of 16 from the first frame after the
+        silence on.  That frame is the one after the longest (bus timestamp) pause among the
+        feedback frames filed since the last ``PS_Cycle`` that agreed (``since``, in filing
+        order).  From it on, feedback, commands and the setpoints streamed are moved
+        ``lost`` cycles later: the board used the setpoint the host streamed under the tag of
+        its cycle, so cycle k + lost got the guidance of k (``rec.sp_streamed``).  Returns the
+        corrected command count.
+        """
+        fb, cmd = rec.fb, rec.cmd
+        g = since[0] if since else 0
+        if len(since) >= 2:
+            best = -math.inf
+            for a, b in zip(since, since[1:]):
+                dt = fb[b][1] - fb[a][1] if a in fb and b in fb else 0.0
+                if dt > best:
+                    best, g = dt, b
+        for k in sorted((k for k in since if k >= g and k in fb), reverse=True):
+            fb[k + lost] = fb.pop(k)
+        for i in range(cmd_i0, len(cmd)):
+            c = cmd[i]
+            if c[0] >= g:
+                cmd[i] = (c[0] + lost,) + c[1:]
+        sps = rec.sp_streamed
+        cc = self.cc
+        for h in range(sp_next - 1, g - 1, -1):
+            sps[h + lost] = sps.pop(h, cc[h])
+        rec.reanchors.append((g, lost, ks))
+        return last_cmd_k + lost if last_cmd_k >= g else last_cmd_k
 
     def finish(self, rec: HostRecord) -> None:
         """STOP, then collect the final diagnostics until both nodes report STOP (or ``end_timeout``)."""
@@ -340,6 +397,7 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
     lsb_rad = params.interface.load_lsb_rad
     wlsb = params.speed_word_lsb
     cc = rec.setpoints
+    sps = rec.sp_streamed
     fb = rec.fb
     held = 0
     exact_mismatch = 0
@@ -364,7 +422,7 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
             phi_c = held
             held_count += 1
         else:
-            phi_c = cc[k] if k < len(cc) else held
+            phi_c = sps[k] if k in sps else (cc[k] if k < len(cc) else held)
             held = phi_c
         cl = f[0]
         s1, s2 = board_step(st, coeffs, phi_c, cl)
@@ -537,6 +595,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "nodes": nodes, "bus_timing": timing, "plant_timing": plant_stats, "metrics": metrics,
         "bus_load": P.bus_load(Ts=params.controller.Ts).as_dict(),
         "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
+        "cycle_reanchors": [list(r) for r in rec.reanchors],
         "params": params.to_dict(),
     }
     res["_series"] = series

@@ -207,11 +207,43 @@ def test_the_harness_report_carries_the_faults(tmp_path):
     assert "no bad frames on the bus" in failed                 # the harness's own verdict sees it too
 
 
-@pytest.mark.xfail(strict=True, reason="the harness counts cycles by 4-bit tags: a plant silent for more "
-                                       "than 15 periods makes it lose 16-cycle multiples (docs/faults.md)")
 def test_harness_keeps_the_cycle_count_across_a_long_plant_bus_off():
-    run = run_fault(Params(), [Fault("bus_off", "plant", start=300, stop=340)], n_cycles=800)
-    assert max(run.record.fb) == max(run.probe.k)
+    # a 40-period silence reads as 8 periods on the 4-bit tags: the host re-anchors on PS_Cycle
+    from virtual_plant.encoders import absolute_counts
+    p = Params()
+    run = run_fault(p, [Fault("bus_off", "plant", start=300, stop=340)], n_cycles=800)
+    # the probe also samples the start of cycle 800 (the plant begins it before the STOP): the host's
+    # last cycle is the one before, as in a fault-free run
+    assert max(run.record.fb) == max(run.probe.k) - 1 == 799
+    # every feedback is filed under the plant's own cycle: its counts are the plant's load encoder then
+    true = {k: absolute_counts(phi, p.interface.load_encoder_bits) for k, phi in zip(run.probe.k, run.probe.phi_load)}
+    assert len(run.record.fb) == 800 - 40
+    assert all(true[k] == c for k, (c, _ts) in run.record.fb.items())
+    # commands too (the board answers after the silence): none filed inside the outage
+    assert not [c for c in run.record.cmd if 300 <= c[0] < 340]
+    assert run.record.reanchors and run.record.reanchors[0][1] == 32
+    # the setpoints streamed under the lost count are recorded for the cycles the board used them in
+    assert run.record.sp_streamed and min(run.record.sp_streamed) >= 340
+
+
+def test_shadow_stays_bit_exact_across_the_re_anchor():
+    # watchdogs off, so the board steps on every feedback it gets: the integer model replayed on the
+    # re-anchored record (feedback, commands and the setpoints streamed under the lost count) matches
+    run = run_fault(Params(), [Fault("bus_off", "plant", start=300, stop=340)], n_cycles=800,
+                    board_watchdog=0, plant_watchdog=0)
+    sh = run.results["shadow"]
+    assert [r[1] for r in run.record.reanchors] == [32]
+    assert sh["checked"] == 760 and sh["unverifiable"] == 0
+    assert sh["integer_exact_mismatches"] == 0, sh["first_mismatch"]
+
+
+def test_campaign_row_of_the_long_plant_bus_off_passes():
+    fault = [f for f in default_campaign() if f.kind == "bus_off" and f.target == "plant"]
+    assert len(fault) == 1 and fault[0].stop - fault[0].start == 40
+    _base, rows = campaign(Params(), fault, n_cycles=3000)
+    a = rows[0].assessment
+    assert row_passed(a), a
+    assert a["recovered"] is True
 
 
 def test_cli_campaign_prints_the_table(tmp_path, capsys):
