@@ -33,9 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
-from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_q31, clip_int, clip_sym,
-                         mac_q63, mul_shift_rnd_q63, rshift_rnd_q63, shift_q31, ssat32, sub_q31,
-                         wrap_diff_counts)
+from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, clip_int,
+                         lag_q63, mul_shift_rnd_clip, pi_q63, ssat32, wrap_diff_counts)
 
 #: largest fraction of the angle format A (more buys nothing: G * 2^-16 is far below a speed-word LSB)
 F_MAX = 16
@@ -71,10 +70,12 @@ class BoardCoeffs:
     # derived constants (kept so that the step does no arithmetic on coefficients)
     enc_max: int = field(init=False)
     x_to_a: int = field(init=False)
+    neg_delta_q: int = field(init=False)    # -delta_q: th2 = v + (-delta) (delta_q >= 0 by compile_board)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "enc_max", (1 << self.bits) - 1)
         object.__setattr__(self, "x_to_a", self.ki_shift - self.frac)
+        object.__setattr__(self, "neg_delta_q", -self.delta_q)
 
 
 @dataclass(frozen=True)
@@ -285,17 +286,15 @@ def lag_step_q31(s: LagStateQ, a_q: int, shift: int, x: int) -> int:
     The increment is exact (no rounding): the fixed point is y == x, so a constant
     input is reached exactly from both sides and ``y`` never overshoots its input
     (docs/fixed-point.md).  Saturations are counted in ``s``.  Never raises for q31 x.
+    The arithmetic is :func:`~firmware_model.fixedpoint.lag_q63`.
     """
-    y = s.y
-    e = sub_q31(x, y)
-    if e != x - y:
-        s.sat_e += 1
-    acc = mac_q63(s.acc, a_q, e)
-    if acc == 9223372036854775807 or acc == -9223372036854775808:     # at a rail: did it saturate?
-        if acc != s.acc + a_q * e:
-            s.sat_acc += 1
+    acc, y, se, sa = lag_q63(s.acc, s.y, a_q, x, shift)
     s.acc = acc
-    s.y = y = ssat32(rshift_rnd_q63(acc, shift))
+    s.y = y
+    if se:
+        s.sat_e += 1
+    if sa:
+        s.sat_acc += 1
     return y
 
 
@@ -343,57 +342,68 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     Returns (w1, w2): int16 speed words, clipped to +-word_max (counted ``w1``/``w2``).
     Never raises for integer inputs.
     """
-    # ---- inputs
-    c = ssat32(phi_c_counts)
-    if c != phi_c_counts:
+    # ---- inputs (the range checks only decide whether to call the saturating helper)
+    c = phi_c_counts
+    if not -2147483648 <= c <= 2147483647:
+        c = ssat32(c)
         st.sat_phi_c += 1
-    l = clip_int(phi_l_counts, 0, k.enc_max)
-    if l != phi_l_counts:
+    l = phi_l_counts
+    enc_max = k.enc_max
+    if not 0 <= l <= enc_max:
+        l = clip_int(l, 0, enc_max)
         st.sat_phi_l += 1
     # ---- position error and PI (theta exact; v uses the integrator before its update)
     theta = wrap_diff_counts(c, l, k.bits)                     # counts, [-2^(b-1), 2^(b-1))
-    x = rshift_rnd_q63(st.x_acc, k.x_to_a)                    # A, |x| <= x_max: fits q31
-    ta = shift_q31(theta, k.frac)                              # A, exact by the choice of frac
-    v = add_q31(ta, x)
-    if v != ta + x:
+    # v = theta * 2^F (exact by the choice of F) + rnd(x_acc / 2^(SX-F))  [A];  x_acc += ki theta, clamped
+    v, x_acc, sat_v, sat_x = pi_q63(theta, k.frac, st.x_acc, k.x_to_a, k.ki_q, k.x_max_q)
+    st.x_acc = x_acc
+    if sat_v:
         st.sat_v += 1
-    xa = mac_q63(st.x_acc, k.ki_q, theta)                      # |x_acc| + |ki_q theta| < 2^62 by compile
-    xc = clip_int(xa, -k.x_max_q, k.x_max_q)
-    if xc != xa:
+    if sat_x:
         st.sat_x += 1
-    st.x_acc = xc
-    # ---- BCD
+    # ---- BCD and output scaling: th_i = a_i + b_i (saturating), w_i = clip(rnd(G th_i), +-word_max)
+    g = k.gain_q
+    sg = k.gain_shift
+    wm = k.word_max
     mode = k.mode
-    if mode == COMP_CROSS:
+    if mode == 2:                                              # COMP_CROSS
         p = v if v > 0 else 0
         n = v if v < 0 else 0
-        y1 = lag_step_q31(st.lag1, k.a1_q, k.a1_shift, n)
-        y2 = lag_step_q31(st.lag2, k.a2_q, k.a2_shift, p)
-        th1 = add_q31(p, y1)
-        if th1 != p + y1:
+        lag = st.lag1                                          # y1 <- y1 + a1 (n - y1)
+        lag.acc, y1, sat_e, sat_acc = lag_q63(lag.acc, lag.y, k.a1_q, n, k.a1_shift)
+        lag.y = y1
+        if sat_e:
+            lag.sat_e += 1
+        if sat_acc:
+            lag.sat_acc += 1
+        lag = st.lag2                                          # y2 <- y2 + a2 (p - y2)
+        lag.acc, y2, sat_e, sat_acc = lag_q63(lag.acc, lag.y, k.a2_q, p, k.a2_shift)
+        lag.y = y2
+        if sat_e:
+            lag.sat_e += 1
+        if sat_acc:
+            lag.sat_acc += 1
+        th1, w1, sat_th1, sat_w1 = add_mul_shift_rnd_clip(p, y1, g, sg, wm)      # th1 = p + y1
+        th2, w2, sat_th2, sat_w2 = add_mul_shift_rnd_clip(n, y2, g, sg, wm)      # th2 = n + y2
+        if sat_th1:
             st.sat_th1 += 1
-        th2 = add_q31(n, y2)
-        if th2 != n + y2:
+        if sat_th2:
             st.sat_th2 += 1
-    elif mode == COMP_BIAS:
-        d = k.delta_q
-        th1 = add_q31(v, d)
-        if th1 != v + d:
+    elif mode == 1:                                            # COMP_BIAS
+        th1, w1, sat_th1, sat_w1 = add_mul_shift_rnd_clip(v, k.delta_q, g, sg, wm)      # th1 = v + delta
+        th2, w2, sat_th2, sat_w2 = add_mul_shift_rnd_clip(v, k.neg_delta_q, g, sg, wm)  # th2 = v - delta
+        if sat_th1:
             st.sat_th1 += 1
-        th2 = sub_q31(v, d)
-        if th2 != v - d:
+        if sat_th2:
             st.sat_th2 += 1
-    else:
+    else:                                                      # COMP_NONE: th1 = th2 = v
         th1 = th2 = v
-    # ---- output scaling: speed word = clip(rnd(G th), +-word_max)
-    wm = k.word_max
-    u1 = mul_shift_rnd_q63(k.gain_q, th1, k.gain_shift)
-    w1 = clip_sym(u1, wm)
-    if w1 != u1:
+        w1, sat_w1 = mul_shift_rnd_clip(g, v, sg, wm)
+        w2 = w1
+        sat_w2 = sat_w1
+    if sat_w1:
         st.sat_w1 += 1
-    u2 = mul_shift_rnd_q63(k.gain_q, th2, k.gain_shift)
-    w2 = clip_sym(u2, wm)
-    if w2 != u2:
+    if sat_w2:
         st.sat_w2 += 1
     st.theta = theta
     st.v = v

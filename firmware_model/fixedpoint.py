@@ -295,3 +295,118 @@ def wrap_diff_counts(a: int, b: int, bits: int) -> int:
         raise OverflowError(f"wrap_diff_counts operands {a}, {b} are not q31")
     h = 1 << (bits - 1)
     return ((a - b + h) & ((1 << bits) - 1)) - h
+
+
+# ----------------------------------------------------------------- fused helpers (the step path)
+# Each one is a few of the helpers above in one call (CPython pays ~50 ns per call; C inlines them
+# anyway) and reports its saturation as a 0/1 flag, so the caller never recomputes the exact value.
+# Tested against the composition of the primitive helpers (tests/test_fixedpoint_fused.py); the
+# saturating add inside add_mul_shift_rnd_clip also bit-exact against cmsisdsp arm_add_q31.
+def lag_q63(acc: int, y: int, a: int, x: int, n: int) -> tuple[int, int, int, int]:
+    """Lag update: e = __QSUB(x, y); acc' = mac_q63(acc, a, e); y' = ssat32(rnd(acc' >> n)).
+
+    Returns (acc', y', e saturated 0/1, acc' saturated 0/1).  x, y, a q31, acc q63 (raises
+    otherwise), 1 <= n <= 62; ``rnd`` is :func:`rshift_rnd_q63` (round half up).
+    """
+    if not (-2147483648 <= x <= 2147483647 and -2147483648 <= y <= 2147483647
+            and -2147483648 <= a <= 2147483647 and -9223372036854775808 <= acc <= 9223372036854775807):
+        raise OverflowError(f"lag_q63 operands {acc}, {y}, {a}, {x} are not q63, q31, q31, q31")
+    e = x - y
+    se = 0
+    if e > 2147483647:
+        e = 2147483647
+        se = 1
+    elif e < -2147483648:
+        e = -2147483648
+        se = 1
+    s = acc + a * e
+    sa = 0
+    if s > 9223372036854775807:
+        s = 9223372036854775807
+        sa = 1
+    elif s < -9223372036854775808:
+        s = -9223372036854775808
+        sa = 1
+    r = (s >> n) + ((s >> (n - 1)) & 1)
+    if r > 2147483647:
+        r = 2147483647
+    elif r < -2147483648:
+        r = -2147483648
+    return s, r, se, sa
+
+
+def mul_shift_rnd_clip(a: int, b: int, n: int, m: int) -> tuple[int, int]:
+    """Output scaling: w = clip_sym(mul_shift_rnd_q63(a, b, n), m); returns (w, 1 if it clipped else 0).
+
+    a, b q31 (raises otherwise), 1 <= n <= 62, m >= 0 (speed words: m = SPEED_WORD_MAX, w fits q15).
+    """
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647):
+        raise OverflowError(f"mul_shift_rnd_clip operands {a}, {b} are not q31")
+    p = a * b
+    u = (p >> n) + ((p >> (n - 1)) & 1)
+    if u > m:
+        return m, 1
+    if u < -m:
+        return -m, 1
+    return u, 0
+
+
+def pi_q63(theta: int, f: int, acc: int, n: int, ki: int, lim: int) -> tuple[int, int, int, int]:
+    """PI step: v = add_q31(shift_q31(theta, f), rshift_rnd_q63(acc, n)); acc' = clip_int(mac_q63(acc, ki, theta), -lim, lim).
+
+    Returns (v, acc', v saturated 0/1, acc' clipped 0/1); v uses the accumulator *before* its
+    update.  theta, ki q31, acc q63 (raises otherwise), f >= 0, 1 <= n <= 62, 0 <= lim < 2^63 - 1.
+    """
+    if not (-2147483648 <= theta <= 2147483647 and -2147483648 <= ki <= 2147483647
+            and -9223372036854775808 <= acc <= 9223372036854775807):
+        raise OverflowError(f"pi_q63 operands {theta}, {ki}, {acc} are not q31, q31, q63")
+    t = theta << f
+    if t > 2147483647:
+        t = 2147483647
+    elif t < -2147483648:
+        t = -2147483648
+    x = (acc >> n) + ((acc >> (n - 1)) & 1)
+    if not -2147483648 <= x <= 2147483647:
+        raise OverflowError(f"pi_q63: rnd(acc >> n) = {x} is not q31")
+    v = t + x
+    sv = 0
+    if v > 2147483647:
+        v = 2147483647
+        sv = 1
+    elif v < -2147483648:
+        v = -2147483648
+        sv = 1
+    s = acc + ki * theta                 # the q63 saturation of mac_q63 is inside the clip (lim < INT64_MAX)
+    sx = 0
+    if s > lim:
+        s = lim
+        sx = 1
+    elif s < -lim:
+        s = -lim
+        sx = 1
+    return v, s, sv, sx
+
+
+def add_mul_shift_rnd_clip(a: int, b: int, g: int, n: int, m: int) -> tuple[int, int, int, int]:
+    """Output channel: th = add_q31(a, b); w = mul_shift_rnd_clip(g, th, n, m) (the clip of the rounded product).
+
+    Returns (th, w, sat_th, sat_w).  a, b, g q31 (raises otherwise), 1 <= n <= 62, m >= 0.
+    """
+    if not (-2147483648 <= a <= 2147483647 and -2147483648 <= b <= 2147483647
+            and -2147483648 <= g <= 2147483647):
+        raise OverflowError(f"add_mul_shift_rnd_clip operands {a}, {b}, {g} are not q31")
+    th = a + b
+    st = 0
+    if th > 2147483647:
+        th = 2147483647
+        st = 1
+    elif th < -2147483648:
+        th = -2147483648
+        st = 1
+    p = g * th
+    u = (p >> n) + ((p >> (n - 1)) & 1)
+    if u > m:
+        return th, m, st, 1
+    if u < -m:
+        return th, -m, st, 1
+    return th, u, st, 0
