@@ -412,9 +412,9 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
     it missing (short, so a campaign of lost frames stays quick).  ``baseline``: the fault-free
     run of the same parameters, for :func:`assess`.
     """
-    from .board_node import BoardNode, WATCHDOG_PERIODS as B_WD
+    from .board_node import BoardNode
     from .harness import Host, analyze
-    from .plant_node import PlantNode, WATCHDOG_PERIODS as P_WD
+    from .plant_node import PlantNode
     plan = faults if isinstance(faults, FaultPlan) else FaultPlan(faults, seed=seed)
     channel = channel or f"faults-{os.getpid()}-{time.monotonic_ns()}"
     clock = CycleClock()
@@ -422,9 +422,9 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
     buses = {role: FaultyBus(b, plan, role, clock) for role, b in zip(NODES, raw)}
     stop = threading.Event()
     plant = PlantNode(buses["plant"], params, "lockstep", cmd_timeout=cmd_timeout, runs=1, stop_event=stop,
-                      watchdog_periods=P_WD if plant_watchdog is None else plant_watchdog)
+                      watchdog_periods=plant_watchdog)     # None: params.watchdog
     board = BoardNode(buses["board"], params, sync=True, sync_timeout=sync_timeout, stop_event=stop, runs=1,
-                      watchdog_periods=B_WD if board_watchdog is None else board_watchdog)
+                      watchdog_periods=board_watchdog)
     host = Host(buses["host"], params, n_cycles, lead=lead, stall_timeout=10.0)
     probe = Probe()
     lsb = params.speed_word_lsb
