@@ -132,7 +132,10 @@ def test_separate_processes_over_a_loopback_transport(tmp_path, transport):
     r = res.results
     assert res.passed, r["checks"]
     assert r["shadow"]["checked"] == 1500
-    assert r["plant_timing"]["counters"]["cycles"] >= 1500
+    # the plant has sent feedback for cycles 0..1499; whether it integrates the last command before
+    # the host's STOP reaches it is a race between two senders (udp_loopback sends to each peer in
+    # turn, so the host can see command 1499 and answer STOP before the plant sees that command)
+    assert r["plant_timing"]["counters"]["cycles"] >= 1499
     assert (tmp_path / "plant.log").read_text().startswith("CAN bus load")
     assert "127.0.0.1" in (tmp_path / "plant.log").read_text()
     assert ("udp_loopback" in (tmp_path / "plant.log").read_text()) == (transport == "udp")
