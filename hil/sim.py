@@ -60,7 +60,6 @@ class Trace:
     energy_in: float = float("nan")
     energy_lost: float = float("nan")
     energy_stored: float = float("nan")
-    energy_stored0: float = 0.0
 
     def __getattr__(self, name):
         data = self.__dict__.get("data")
@@ -99,6 +98,14 @@ def guidance_angles(params: Params, n: int) -> np.ndarray:
     return g.amplitude * np.sin(g.omega_rad_s * t)
 
 
+def _guidance(params: Params, n: int, guidance: np.ndarray | None) -> np.ndarray:
+    """phi_c [rad] per sample: the harmonic guidance, or ``guidance`` checked to have shape (n,)."""
+    phi = guidance_angles(params, n) if guidance is None else np.asarray(guidance, dtype=float)
+    if phi.shape != (n,):
+        raise ValueError(f"guidance must have shape ({n},), got {phi.shape}")
+    return phi
+
+
 def guidance_counts(phi: np.ndarray | float, bits: int):
     """Host side: angle [rad] -> multi-turn counts, rounded to nearest (half away from zero)."""
     scale = (1 << bits) / (2.0 * math.pi)
@@ -131,19 +138,19 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
         y1 = 0.0
         y2 = 0.0
         for k in range(n):
-            cl = _absolute_counts(x[9], bits)
+            cl = _absolute_counts(x[m.X_THL], bits)
             w1, w2, xi, y1, y2, th, v = _controller_step(
                 cc[k] * lsb, cl * lsb, xi, y1, y2, mode, C[b, 1], C[b, 2], C[b, 3],
                 C[b, 4], C[b, 5], C[b, 6], C[b, 7])
             m.outputs(x, w1, w2, p, o)
             r = out[b, k]
-            r[0] = cc[k] * lsb
-            r[1] = x[9]
-            r[2] = x[8]
-            r[3] = x[2]
-            r[4] = x[6]
-            r[5] = x[0]
-            r[6] = x[4]
+            r[0] = cc[k] * lsb             # columns in the order of SIGNALS
+            r[1] = x[m.X_THL]
+            r[2] = x[m.X_WL]
+            r[3] = x[m.X_W1]
+            r[4] = x[m.X_W2]
+            r[5] = x[m.X_I1]
+            r[6] = x[m.X_I2]
             r[7] = o[2]
             r[8] = o[3]
             r[9] = o[0]
@@ -199,10 +206,7 @@ def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
     Ts = p0.controller.Ts
     bits = p0.interface.load_encoder_bits
     lsb = p0.interface.load_lsb_rad
-    phi = guidance_angles(p0, n) if guidance is None else np.asarray(guidance, dtype=float)
-    if phi.shape != (n,):
-        raise ValueError(f"guidance must have shape ({n},), got {phi.shape}")
-    cc = guidance_counts(phi, bits).astype(np.float64)
+    cc = guidance_counts(_guidance(p0, n, guidance), bits).astype(np.float64)
     t = np.arange(n) * Ts
     group = max(1, int(max_bytes // (n * len(SIGNALS) * 8)))
     traces: list[Trace] = []
@@ -254,10 +258,7 @@ def run_loop(params: Params, board_step: Callable[[int, int], tuple[float, float
     n = n_steps if n_steps is not None else n_steps_for(params)
     bits = params.interface.load_encoder_bits
     lsb = params.interface.load_lsb_rad
-    phi = guidance_angles(params, n) if guidance is None else np.asarray(guidance, dtype=float)
-    if phi.shape != (n,):
-        raise ValueError(f"guidance must have shape ({n},), got {phi.shape}")
-    cc = guidance_counts(phi, bits)
+    cc = guidance_counts(_guidance(params, n, guidance), bits)
     plant = Plant(effective_plant(params), params.controller.Ts, params.sim.substeps)
     out = np.empty((n, len(SIGNALS)))
     s = plant.sample()

@@ -15,17 +15,6 @@ def ctrl(**kw):
     return ReferenceController(ControllerDesign(**kw), N, WMAX)
 
 
-def drive_v(c, v_seq):
-    """Feed the BCD a PI output sequence v by setting the integrator and a zero error."""
-    out = []
-    for v in v_seq:
-        c.x = v          # theta = 0, so v = x; Ti huge keeps x unchanged
-        c.step(0.0, 0.0)
-        th1 = c.y1 + max(c.v, 0.0) if c.coeffs.mode == 2 else None
-        out.append((c.v, c.theta, c.y1, c.y2))
-    return out
-
-
 def bcd_outputs(c, v_seq):
     res = []
     for v in v_seq:
