@@ -32,9 +32,9 @@ import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.harness import run_in_process, run_subprocesses   # noqa: E402
+from hil.bench.harness import run_in_process, run_subprocesses   # noqa: E402
 from hil.params import Params                                # noqa: E402
-from hil.transport import free_udp_block, make_bus, start_hub  # noqa: E402
+from hil.wire.transport import free_udp_block, make_bus, start_hub  # noqa: E402
 
 
 TRANSPORT_LABEL = {"udp": "the udp_loopback bus (127.0.0.1, no hub)",

@@ -27,7 +27,7 @@ import numpy as np
 
 from firmware_model.board_q import board_init, board_step
 from firmware_model.board_q_vec import batch_run
-from hil.equiv import compile_params, open_loop_stimuli, reference_for
+from hil.equiv.equivalence import compile_params, open_loop_stimuli, reference_for
 from hil.params import Params
 
 REPEATS = 5

@@ -5,13 +5,13 @@
 Three set-ups, the same parameters and cycle count, run alternately ``--repeat`` times:
 
 * ``can``        plant, board and harness as threads on python-can's ``virtual`` bus
-                 (:func:`hil.harness.run_in_process`);
+                 (:func:`hil.bench.harness.run_in_process`);
 * ``serial``     the board behind the serial link: plant -> CAN -> bridge -> pty ->
                  board -> pty -> bridge -> CAN -> plant, board node in a thread
-                 (:func:`hil.serial_board.run_serial_in_process`);
+                 (:func:`hil.serial.board.run_serial_in_process`);
 * ``serial-proc`` the same with the board emulator as its own process (no shared GIL);
 * ``can-procs``  plant and board as processes on the loopback hub (python-can-remote,
-                 127.0.0.1), the harness here (:func:`hil.harness.run_subprocesses`);
+                 127.0.0.1), the harness here (:func:`hil.bench.harness.run_subprocesses`);
 * ``serial-procs`` the user's serial set-up as processes: hub, ``backlash-hil plant``,
                  ``backlash-hil board --serial pty``, ``backlash-hil bridge``, the harness
                  attached to the hub.  Only here does the bridge have an interpreter to itself.
@@ -35,10 +35,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil import serial_link as sl               # noqa: E402
-from hil.harness import run_in_process          # noqa: E402
+from hil.serial import link as sl               # noqa: E402
+from hil.bench.harness import run_in_process          # noqa: E402
 from hil.params import Params                   # noqa: E402
-from hil.serial_board import run_serial_in_process  # noqa: E402
+from hil.serial.board import run_serial_in_process  # noqa: E402
 
 
 def _turnaround(res) -> dict:
@@ -49,8 +49,8 @@ def serial_procs(params: Params, n: int, out: Path):
     """hub + plant + board --serial pty + bridge as processes; the harness attached here."""
     import signal
     import subprocess
-    from hil.harness import run_attached
-    from hil.transport import make_bus, start_hub
+    from hil.bench.harness import run_attached
+    from hil.wire.transport import make_bus, start_hub
     out.mkdir(parents=True, exist_ok=True)
     params.dump(out / "params.toml")
     exe = [sys.executable, "-m", "hil.cli"]
@@ -94,7 +94,7 @@ def one(kind: str, params: Params, n: int, out: Path) -> dict:
         res = run_in_process(params, out, n_cycles=n, record=False, report=False)
         bridge = None
     elif kind == "can-procs":
-        from hil.harness import run_subprocesses
+        from hil.bench.harness import run_subprocesses
         res = run_subprocesses(params, out, n_cycles=n, record=False, report=False)
         bridge = None
     elif kind == "serial-procs":

@@ -6,8 +6,8 @@ Prints, in this order:
 
 1. compile / warm-up time of the numba kernels: cold (fresh empty numba cache,
    in a subprocess) and in this process (cache as found on disk);
-2. one default scenario ``hil.sim.simulate(Params())``: simulated s per wall s;
-3. the whole paper study ``hil.paper.run_study``: scenarios, simulated seconds,
+2. one default scenario ``hil.sim.loop.simulate(Params())``: simulated s per wall s;
+3. the whole paper study ``hil.study.paper.run_study``: scenarios, simulated seconds,
    wall time, without and with figures, and the real ``backlash-hil paper``
    command timed end to end in a subprocess;
 4. the same scenario integrated "the way a user would write it" with
@@ -49,9 +49,9 @@ import numba  # noqa: E402
 import scipy  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-import hil.paper  # noqa: E402
-from hil import metrics as mx  # noqa: E402
-from hil import sim  # noqa: E402
+import hil.study.paper  # noqa: E402
+from hil.sim import metrics as mx  # noqa: E402
+from hil.sim import loop as sim  # noqa: E402
 from hil.params import Params  # noqa: E402
 from virtual_plant import encoders  # noqa: E402
 from virtual_plant import model as m  # noqa: E402
@@ -85,7 +85,7 @@ COLD_SNIPPET = """
 import time
 t0 = time.perf_counter()
 from hil.params import Params
-from hil.sim import simulate
+from hil.sim.loop import simulate
 t1 = time.perf_counter()
 simulate(Params(), n_steps=10)
 t2 = time.perf_counter()
@@ -116,7 +116,7 @@ def bench_compile() -> None:
 
 # --------------------------------------------------------------------------- 2. one scenario
 def bench_single(repeats: int) -> float:
-    hr("2. one default scenario: hil.sim.simulate(Params())")
+    hr("2. one default scenario: hil.sim.loop.simulate(Params())")
     p = Params()
     n = sim.n_steps_for(p)
     sim_s = n * p.controller.Ts
@@ -140,7 +140,7 @@ def bench_single(repeats: int) -> float:
 
 # --------------------------------------------------------------------------- 3. paper study
 class CountingBatch:
-    """Wraps hil.paper's simulate_batch to count scenarios and simulated seconds."""
+    """Wraps hil.study.paper's simulate_batch to count scenarios and simulated seconds."""
 
     def __init__(self, fn):
         self.fn = fn
@@ -161,12 +161,12 @@ class CountingBatch:
 
 
 def bench_paper(run_cli: bool) -> None:
-    hr("3. the paper study: hil.paper.run_study(Params(), dir)")
+    hr("3. the paper study: hil.study.paper.run_study(Params(), dir)")
     for figures in (False, True):
-        counter = CountingBatch(hil.paper.simulate_batch)
-        with tempfile.TemporaryDirectory() as d, mock.patch.object(hil.paper, "simulate_batch", counter):
+        counter = CountingBatch(hil.study.paper.simulate_batch)
+        with tempfile.TemporaryDirectory() as d, mock.patch.object(hil.study.paper, "simulate_batch", counter):
             t0 = time.perf_counter()
-            res = hil.paper.run_study(Params(), d, figures=figures)
+            res = hil.study.paper.run_study(Params(), d, figures=figures)
             wall = time.perf_counter() - t0
             pngs = len(list(Path(d).glob("*.png")))
         print(f"figures={str(figures):5s}: {counter.scenarios} scenarios in {counter.calls} batches, "
@@ -356,8 +356,8 @@ def bench_step() -> None:
     Ts = base.controller.Ts
     pp = base.plant
     # ---- 5a closed loop at h = Ts / substeps
-    names = [("default (cross T=0.2 s)", base), ("none", hil.paper.scenario(base, "none")),
-             ("cross T=1 s", hil.paper.scenario(base, "cross", T=1.0))]
+    names = [("default (cross T=0.2 s)", base), ("none", hil.study.paper.scenario(base, "none")),
+             ("cross T=1 s", hil.study.paper.scenario(base, "cross", T=1.0))]
     subs = (1, 2, 4, 10)
     ms = {}
     print("5a. closed loop, whole 125.7 s scenarios, RK4 with h = Ts/substeps (Ts stays the control period)")

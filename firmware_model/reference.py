@@ -2,7 +2,7 @@
 
 This is the model the integer firmware is judged against.  The step is one
 flat function of floats (:func:`controller_step`) so that it reads like C, can
-be compiled unchanged with numba for batch simulation (``hil.sim``), and is
+be compiled unchanged with numba for batch simulation (``hil.sim.loop``), and is
 the single definition used everywhere (simulation, equivalence, HIL shadow).
 
 Equations, per control period Ts (k = sample index; angles in rad at the

@@ -8,12 +8,12 @@ with ``-p no:backlash_hil``).  Fixtures, all function-scoped, every one named ``
 ``hil_params``     :class:`hil.params.Params` (``--hil-params FILE``; ``@pytest.mark.hil_params``)
 ``hil_channel``    the bench channel (a fresh private channel per test on ``virtual``)
 ``hil_bus``        a python-can bus on that channel, for the test's own frames
-``hil_plant``      a running :class:`hil.plant_node.PlantNode` (the virtual plant, a thread)
-``hil_board``      a running :class:`hil.board_node.BoardNode` (the integer firmware model) or,
+``hil_plant``      a running :class:`hil.bench.plant_node.PlantNode` (the virtual plant, a thread)
+``hil_board``      a running :class:`hil.bench.board_node.BoardNode` (the integer firmware model) or,
                    with ``--hil-board external``, an :class:`ExternalBoard` (a real board, or
                    one in another process, is expected on the channel)
-``hil_harness``    :class:`Harness`: ``run("harmonic", cycles=N) -> hil.harness.BenchResult``;
-                   ``run(..., faults=[hil.faults.Fault(...)])`` injects faults (docs/faults.md)
+``hil_harness``    :class:`Harness`: ``run("harmonic", cycles=N) -> hil.bench.harness.BenchResult``;
+                   ``run(..., faults=[hil.faults.campaign.Fault(...)])`` injects faults (docs/faults.md)
 =================  =====================================================================
 
 Example (see docs/pytest-plugin section in docs/socketcan-ci.md)::
@@ -117,7 +117,7 @@ def hil_config(pytestconfig) -> HilConfig:
 @pytest.fixture
 def hil_params(hil_config, request):
     """Parameters: the file of ``--hil-params`` (or the defaults), then ``hil_params`` marker overrides."""
-    from .params import Params
+    from hil.params import Params
     p = Params.load(hil_config.params_path) if hil_config.params_path else Params()
     for m in reversed(list(request.node.iter_markers("hil_params"))):
         if m.args:
@@ -140,7 +140,7 @@ def hil_channel(hil_config) -> str:
 
 
 def _open(cfg: HilConfig, channel: str):
-    from .transport import make_bus
+    from hil.wire.transport import make_bus
     return make_bus(interface=cfg.interface, channel=channel, **cfg.bus_kwargs)
 
 
@@ -156,13 +156,13 @@ class _FaultContext:
     """The cycle clock and the fault wrappers of one test's buses (empty plan until a run asks)."""
 
     def __init__(self):
-        from .faults import CycleClock, FaultPlan
+        from hil.faults.campaign import CycleClock, FaultPlan
         self.clock = CycleClock()
         self.empty = FaultPlan([])
         self.buses = {}
 
     def wrap(self, bus, role: str):
-        from .faults import FaultyBus
+        from hil.faults.campaign import FaultyBus
         fb = FaultyBus(bus, self.empty, role, self.clock)
         self.buses[role] = fb
         return fb
@@ -209,7 +209,7 @@ class _NodeThread:
 @pytest.fixture
 def hil_plant(hil_config, hil_params, hil_channel, _hil_faults):
     """The virtual plant on the bench channel (waits for the harness's RUN)."""
-    from .plant_node import PlantNode
+    from hil.bench.plant_node import PlantNode
     t = _NodeThread(lambda bus, stop: PlantNode(bus, hil_params, hil_config.clock, stop_event=stop,
                                                 cmd_timeout=hil_config.cmd_timeout),
                     hil_config, hil_channel, _hil_faults, "plant")
@@ -223,7 +223,7 @@ def hil_board(hil_config, hil_params, hil_channel, _hil_faults):
     if hil_config.board == "external":
         yield ExternalBoard(hil_config.interface, hil_channel)
         return
-    from .board_node import BoardNode
+    from hil.bench.board_node import BoardNode
     t = _NodeThread(lambda bus, stop: BoardNode(bus, hil_params, sync=hil_config.clock == "lockstep",
                                                 stop_event=stop), hil_config, hil_channel,
                     _hil_faults, "board")
@@ -259,13 +259,13 @@ class Harness:
             report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3, faults=None, seed: int = 1):
         """One run of ``scenario`` for ``cycles`` control cycles (default: ``[guidance] periods``).
 
-        ``faults``: :class:`hil.faults.Fault` list (or a ``FaultPlan``) injected into the
+        ``faults``: :class:`hil.faults.campaign.Fault` list (or a ``FaultPlan``) injected into the
         plant's, board's and harness's frames during this run (cycles count from the run's
         start); ``results["faults"]`` then holds the injection counts and the watchdogs' logs.
-        Returns :class:`hil.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
-        raises :class:`hil.harness.BenchError` if the nodes are not there.
+        Returns :class:`hil.bench.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
+        raises :class:`hil.bench.harness.BenchError` if the nodes are not there.
         """
-        from .harness import run_attached
+        from hil.bench.harness import run_attached
         params = self.scenario_params(scenario)
         self.runs += 1
         out = self.out_dir / f"run{self.runs}-{scenario}"
@@ -291,7 +291,7 @@ class Harness:
     def _arm(self, faults, seed):
         if not faults:
             return None, []
-        from .faults import Babbler, FaultPlan
+        from hil.faults.campaign import Babbler, FaultPlan
         if self.faults is None:
             raise ValueError("this harness has no fault wrappers")
         plan = faults if isinstance(faults, FaultPlan) else FaultPlan(faults, seed=seed)

@@ -7,6 +7,11 @@ host, WSL2, Docker Desktop, hosted runners) they are *deselected*, never skipped
 summary line says "N deselected", and ``tests/test_vcan_guest.py`` runs exactly these
 tests inside the guest and fails if they fail.  Selecting them explicitly with
 ``-m vcan`` on a host without vcan runs them, so they fail with a clear message.
+
+The ``slow`` marker keeps long runs (soak and repeat runs) out of the default command; they
+are deselected unless a ``-m`` expression is given: ``.ci/run`` runs ``-m slow`` after the
+default suite.  Tests that need what pip cannot install carry ``@pytest.mark.needs(...)``
+(plugin :mod:`hil.pytest_needs`, registry :mod:`hil.sysdeps`).
 """
 from __future__ import annotations
 
@@ -40,11 +45,13 @@ def pytest_report_header(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("markexpr") or have_socketcan():
+    if config.getoption("markexpr"):
         return
+    vcan_here = have_socketcan()
     chosen, dropped = [], []
     for item in items:
-        (dropped if item.get_closest_marker("vcan") else chosen).append(item)
+        drop = item.get_closest_marker("slow") or (not vcan_here and item.get_closest_marker("vcan"))
+        (dropped if drop else chosen).append(item)
     if dropped:
         config.hook.pytest_deselected(items=dropped)
         items[:] = chosen

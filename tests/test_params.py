@@ -62,8 +62,8 @@ def test_missing_and_malformed_files(tmp_path):
 def test_watchdog_periods_come_from_the_parameters():
     import can
 
-    from hil.board_node import BoardNode
-    from hil.plant_node import PlantNode
+    from hil.bench.board_node import BoardNode
+    from hil.bench.plant_node import PlantNode
     p = Params.loads("[watchdog]\nboard_periods = 7\nplant_periods = 0\nplant_recover = 3\n")
     bus = can.Bus(interface="virtual", channel="test-watchdog-params")
     try:

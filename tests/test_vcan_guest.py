@@ -3,16 +3,15 @@
 
 Passes only if the inner run passed AND ran a positive number of tests with none
 skipped (counted from the inner JUnit XML, cross-checked with pytest's summary line on
-the guest console).  Missing qemu or kernel is a FAILURE with the install command,
-never a skip: CI installs them (.ci/run), and a skipped guest run would hide that no
+the guest console).  Missing qemu or kernel: the ``needs("qemu-x86-vcan")`` marker skips
+it with the install command on a developer's machine and fails it in CI
+(``BACKLASH_HIL_REQUIRE=all`` in .ci/run), so a skipped guest run never hides that no
 SocketCAN test ran.
 """
 from __future__ import annotations
 
-import glob
 import os
 import re
-import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -22,29 +21,12 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "tools" / "vcan-guest"
-INSTALL = ("sudo apt-get update && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y "
-           "qemu-system-x86 linux-image-amd64 busybox-static can-utils")
 GUEST_TIMEOUT_S = 300      # the inner run takes well under a minute; this only stops a hang
 
 
-def _prerequisites() -> list[str]:
-    missing = []
-    if not shutil.which("qemu-system-x86_64"):
-        missing.append("qemu-system-x86_64 (package qemu-system-x86)")
-    if not any(Path(p).is_file() for p in ("/bin/busybox", "/usr/bin/busybox")):
-        missing.append("busybox (package busybox-static)")
-    if not any(Path(f"/lib/modules/{Path(k).name[8:]}/modules.dep").is_file()
-               for k in glob.glob("/boot/vmlinuz-*")):
-        missing.append("a kernel with modules (package linux-image-amd64)")
-    return missing
-
-
 @pytest.mark.skipif(bool(os.environ.get("VCAN_GUEST")), reason="already inside the vcan guest")
+@pytest.mark.needs("qemu-x86-vcan")
 def test_socketcan_suite_passes_inside_the_qemu_guest(tmp_path):
-    missing = _prerequisites()
-    if missing:
-        pytest.fail("the QEMU vcan guest cannot start, missing: " + "; ".join(missing) +
-                    f". Install with:  {INSTALL}", pytrace=False)
     result = tmp_path / "result"
     log = tmp_path / "console.log"
     cmd = [sys.executable, str(SCRIPT), "--quiet", "--timeout", str(GUEST_TIMEOUT_S),

@@ -1,9 +1,9 @@
 """``backlash-hil board``: the integer firmware model as a CAN node."""
 from __future__ import annotations
 
-from ..params import Params
-from ..recorder import graceful_signals
-from ..transport import add_bus_arguments, bus_from_args, describe_bus
+from hil.params import Params
+from hil.wire.recorder import graceful_signals
+from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
 
 
 def add_parser(sub) -> None:
@@ -14,7 +14,7 @@ def add_parser(sub) -> None:
                                    "-b/--bitrate, the CAN_INTERFACE/CAN_CHANNEL environment or a python-can "
                                    "config file.")
     add_bus_arguments(p)
-    from ..serial_board import add_serial_arguments
+    from hil.serial.board import add_serial_arguments
     add_serial_arguments(p)
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--sync", action="store_true",
@@ -29,11 +29,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..board_node import BoardNode
+    from hil.bench.board_node import BoardNode
     params = Params.load(args.params) if args.params else Params()
     with graceful_signals() as stop:
         if args.serial:
-            from ..serial_board import run_from_args
+            from hil.serial.board import run_from_args
             return run_from_args(args, params, stop, sync=args.sync, sync_timeout=args.sync_timeout,
                                  idle_timeout=args.idle_timeout, runs=args.runs,
                                  rt_priority=args.rt_priority)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    from ..transport import add_bus_arguments
+    from hil.wire.transport import add_bus_arguments
     p = sub.add_parser(
         "bridge", help="relay between a CAN bus and a board on a UART (serial link protocol)",
         description="Relays the board's CAN frames between a python-can bus and a serial port with the "
@@ -49,10 +49,10 @@ def setup_logging(log_file: str | None) -> None:
 
 
 def run(args) -> int:
-    from .. import serial_link as sl
-    from ..params import Params
-    from ..serial_bridge import Bridge, SerialBus
-    from ..transport import bus_from_args
+    from hil.serial import link as sl
+    from hil.params import Params
+    from hil.serial.bridge import Bridge, SerialBus
+    from hil.wire.transport import bus_from_args
 
     params = Params.load(args.params) if args.params else Params()
     budget = sl.baud_budget(params.controller.Ts)

@@ -4,9 +4,9 @@ from __future__ import annotations
 import sys
 import time
 
-from .. import protocol as P
-from ..recorder import graceful_signals
-from .run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
+from hil.wire import protocol as P
+from hil.wire.recorder import graceful_signals
+from hil.commands.run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
 
 
 def add_parser(sub) -> None:
@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from .. import harness
-    from ..sim import n_steps_for
+    from hil.bench import harness
+    from hil.sim.loop import n_steps_for
     params = scenario_params(args)
     n = args.cycles if args.cycles is not None else n_steps_for(params)
     print(P.bus_load(Ts=params.controller.Ts).format())

@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..params import Params
+from hil.params import Params
 
 
 def add_parser(sub) -> None:
@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..equiv import format_report, run_equivalence
+    from hil.equiv.equivalence import format_report, run_equivalence
     params = Params.load(args.params) if args.params else Params()
     if args.compensator:
         params = params.replace(controller={"compensator": args.compensator})

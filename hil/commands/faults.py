@@ -12,11 +12,11 @@ import sys
 import time
 from pathlib import Path
 
-from ..params import Params
+from hil.params import Params
 
 
 def add_parser(sub) -> None:
-    from ..faults import KINDS
+    from hil.faults.campaign import KINDS
     p = sub.add_parser("faults", help="fault-injection campaign: detected, reaction, safe, recovered (table)",
                        description="Runs the fault-free baseline and then one lockstep bench run per fault "
                                    "(drop, delay, duplicate, reorder, corrupt CRC, frozen/jumping counter, wrong "
@@ -43,8 +43,8 @@ def add_parser(sub) -> None:
 
 
 def parse_fault(spec: str):
-    """``KIND:TARGET[:k=v,...]`` -> :class:`hil.faults.Fault` (clear errors for bad specs)."""
-    from ..faults import Fault
+    """``KIND:TARGET[:k=v,...]`` -> :class:`hil.faults.campaign.Fault` (clear errors for bad specs)."""
+    from hil.faults.campaign import Fault
     parts = spec.split(":")
     if len(parts) not in (2, 3):
         raise ValueError(f"--fault {spec!r}: expected KIND:TARGET[:key=value,...]")
@@ -67,7 +67,7 @@ def parse_fault(spec: str):
 
 
 def run(args) -> int:
-    from ..faults import campaign, default_campaign, format_table, row_passed
+    from hil.faults.campaign import campaign, default_campaign, format_table, row_passed
     params = Params.load(args.params) if args.params else Params()
     if args.cycles < 100:
         raise ValueError(f"--cycles must be >= 100, got {args.cycles}")

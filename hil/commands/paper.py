@@ -5,9 +5,9 @@ import sys
 
 from tqdm import tqdm
 
-from ..paper import run_study
-from ..paper_summary import _fmt
-from ..params import Params
+from hil.study.paper import run_study
+from hil.study.summary import _fmt
+from hil.params import Params
 
 
 def add_parser(sub) -> None:

@@ -5,10 +5,10 @@ import json
 import sys
 from pathlib import Path
 
-from .. import protocol as P
-from ..params import Params
-from ..recorder import graceful_signals
-from ..transport import add_bus_arguments, bus_from_args, describe_bus
+from hil.wire import protocol as P
+from hil.params import Params
+from hil.wire.recorder import graceful_signals
+from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
 
 
 def add_parser(sub) -> None:
@@ -41,7 +41,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..plant_node import PlantNode
+    from hil.bench.plant_node import PlantNode
     params = Params.load(args.params) if args.params else Params()
     print(P.bus_load(Ts=params.controller.Ts,
                      status_every=args.status_every).format(), flush=True)

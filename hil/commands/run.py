@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import sys
 
-from ..params import Params
-from ..recorder import graceful_signals
-from ..transport import add_bus_arguments, bus_from_args
+from hil.params import Params
+from hil.wire.recorder import graceful_signals
+from hil.wire.transport import add_bus_arguments, bus_from_args
 
 
 def add_scenario_arguments(p) -> None:
@@ -84,7 +84,7 @@ def report_and_exit(res, out) -> int:
 
 
 def run(args) -> int:
-    from .. import harness
+    from hil.bench import harness
     params = scenario_params(args)
     bar, progress = progress_bar("run")
     with graceful_signals() as stop:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import metrics as mx
-from ..params import Params
-from ..sim import simulate
+from hil.sim import metrics as mx
+from hil.params import Params
+from hil.sim.loop import simulate
 
 
 def add_parser(sub) -> None:

@@ -1,7 +1,7 @@
 """``backlash-hil vectors``: golden input/expected-output vectors of the integer board (for a C/MCU port)."""
 from __future__ import annotations
 
-from ..params import Params
+from hil.params import Params
 
 
 def add_parser(sub) -> None:
@@ -19,7 +19,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from .. import vectors as vx
+    from hil.equiv import vectors as vx
     if not args.out and not args.check:
         raise ValueError("give --out FILE (write) or --check FILE (replay)")
     if args.check:

@@ -18,9 +18,9 @@ import can
 import pytest
 
 from firmware_model.board_q import board_init, board_step
-from hil import protocol as P
-from hil.board_node import BoardNode, compile_for
-from hil.harness import run_in_process
+from hil.wire import protocol as P
+from hil.bench.board_node import BoardNode, compile_for
+from hil.bench.harness import run_in_process
 from hil.params import Params
 
 pytestmark = pytest.mark.vcan

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.faults import Fault, run_fault
+from hil.faults.campaign import Fault, run_fault
 from hil.params import Params
 
 pytestmark = pytest.mark.vcan

@@ -9,7 +9,7 @@ import threading
 import can
 import pytest
 
-from hil.board_node import BoardNode
+from hil.bench.board_node import BoardNode
 
 pytestmark = pytest.mark.vcan
 

@@ -1,0 +1,162 @@
+/*
+ * board.c - the board step, C port of firmware_model/board_q.py (see board.h).
+ */
+#include "board.h"
+
+void lag_init_q31(board_lag_t *s)
+{
+    s->acc = 0;
+    s->y = 0;
+    s->sat_e = 0u;
+    s->sat_acc = 0u;
+    s->reserved = 0u;
+}
+
+/* One lag step (lag_step_q31): acc += a_q * (x - y) exactly (q63, saturating); y = rnd(acc >> shift). */
+static inline int32_t lag_step_q31(board_lag_t *s, int32_t a_q, int shift, int32_t x)
+{
+    uint32_t se, sa;
+    const int32_t y = lag_q63(&s->acc, s->y, a_q, x, shift, &se, &sa);
+    s->y = y;
+    s->sat_e += se;
+    s->sat_acc += sa;
+    return y;
+}
+
+void board_reset(board_state_t *st)
+{
+    st->x_acc = 0;
+    lag_init_q31(&st->lag1);
+    lag_init_q31(&st->lag2);
+    st->theta = 0;
+    st->v = 0;
+    st->th1 = 0;
+    st->th2 = 0;
+    st->w1 = 0;
+    st->w2 = 0;
+    st->n_steps = 0u;
+    st->sat_phi_c = 0u;
+    st->sat_phi_l = 0u;
+    st->sat_v = 0u;
+    st->sat_x = 0u;
+    st->sat_th1 = 0u;
+    st->sat_th2 = 0u;
+    st->sat_w1 = 0u;
+    st->sat_w2 = 0u;
+}
+
+static bool shift_ok(int32_t s) { return s >= 1 && s <= 62; }
+
+/* The ranges compile_board guarantees (a check, never a computation of a coefficient). */
+static bool coeffs_ok(const board_coeffs_t *k)
+{
+    if (k->bits < 8 || k->bits > 30 || k->enc_max != (int32_t)((1u << k->bits) - 1u))
+        return false;
+    if (k->mode < BOARD_COMP_NONE || k->mode > BOARD_COMP_CROSS)
+        return false;
+    if (k->frac < 0 || k->frac > 16 || !shift_ok(k->ki_shift) || k->x_to_a != k->ki_shift - k->frac
+        || !shift_ok(k->x_to_a))
+        return false;
+    if (!shift_ok(k->a1_shift) || !shift_ok(k->a2_shift) || !shift_ok(k->gain_shift))
+        return false;
+    if (k->x_max_q < 0 || k->x_max_q == INT64_MAX || rshift_rnd_q63(k->x_max_q, k->x_to_a) > INT32_MAX)
+        return false;
+    if (k->delta_q < 0 || k->neg_delta_q != -k->delta_q)
+        return false;
+    return k->word_max >= 0 && k->word_max <= INT16_MAX;
+}
+
+int32_t board_init(board_state_t *st, const board_coeffs_t *k)
+{
+    board_reset(st);
+    if (k->version != BOARD_COEFFS_VERSION)
+        return BOARD_E_VERSION;
+    return coeffs_ok(k) ? BOARD_OK : BOARD_E_COEFFS;
+}
+
+/* BCD cross: lags on the negative / positive part of v, th1 = p + y1, th2 = n + y2. */
+static inline void bcd_cross(board_state_t *st, const board_coeffs_t *k, int32_t v, int32_t *w1, int32_t *w2)
+{
+    uint32_t st1, st2, sw1, sw2;
+    const int32_t p = v > 0 ? v : 0;
+    const int32_t n = v < 0 ? v : 0;
+    const int32_t y1 = lag_step_q31(&st->lag1, k->a1_q, k->a1_shift, n);
+    const int32_t y2 = lag_step_q31(&st->lag2, k->a2_q, k->a2_shift, p);
+    *w1 = add_mul_shift_rnd_clip(p, y1, k->gain_q, k->gain_shift, k->word_max, &st->th1, &st1, &sw1);
+    *w2 = add_mul_shift_rnd_clip(n, y2, k->gain_q, k->gain_shift, k->word_max, &st->th2, &st2, &sw2);
+    st->sat_th1 += st1;
+    st->sat_th2 += st2;
+    st->sat_w1 += sw1;
+    st->sat_w2 += sw2;
+}
+
+/* BCD bias: th1 = v + delta, th2 = v + (-delta). */
+static inline void bcd_bias(board_state_t *st, const board_coeffs_t *k, int32_t v, int32_t *w1, int32_t *w2)
+{
+    uint32_t st1, st2, sw1, sw2;
+    *w1 = add_mul_shift_rnd_clip(v, k->delta_q, k->gain_q, k->gain_shift, k->word_max, &st->th1, &st1, &sw1);
+    *w2 = add_mul_shift_rnd_clip(v, k->neg_delta_q, k->gain_q, k->gain_shift, k->word_max, &st->th2, &st2, &sw2);
+    st->sat_th1 += st1;
+    st->sat_th2 += st2;
+    st->sat_w1 += sw1;
+    st->sat_w2 += sw2;
+}
+
+/* BCD none: th1 = th2 = v, one word (w2 = w1, same counter). */
+static inline void bcd_none(board_state_t *st, const board_coeffs_t *k, int32_t v, int32_t *w1, int32_t *w2)
+{
+    uint32_t sw;
+    st->th1 = v;
+    st->th2 = v;
+    *w1 = mul_shift_rnd_clip(k->gain_q, v, k->gain_shift, k->word_max, &sw);
+    *w2 = *w1;
+    st->sat_w1 += sw;
+    st->sat_w2 += sw;
+}
+
+void board_step(board_state_t *st, const board_coeffs_t *k, int32_t phi_c, int32_t phi_l,
+                int16_t *w1, int16_t *w2)
+{
+    uint32_t sat_v, sat_x;
+    int32_t v, o1, o2;
+    int64_t x_acc;
+    int32_t l = phi_l;
+    if (l < 0 || l > k->enc_max) {                         /* load encoder outside [0, 2^b) */
+        l = (int32_t)clip_int(l, 0, k->enc_max);
+        st->sat_phi_l += 1u;
+    }
+    /* position error (exact, modular) and PI: v uses the integrator before its update */
+    const int32_t theta = wrap_diff_counts(phi_c, l, k->bits);
+    pi_q63(theta, k->frac, st->x_acc, k->x_to_a, k->ki_q, k->x_max_q, &v, &x_acc, &sat_v, &sat_x);
+    st->x_acc = x_acc;
+    st->sat_v += sat_v;
+    st->sat_x += sat_x;
+    if (k->mode == BOARD_COMP_CROSS)
+        bcd_cross(st, k, v, &o1, &o2);
+    else if (k->mode == BOARD_COMP_BIAS)
+        bcd_bias(st, k, v, &o1, &o2);
+    else
+        bcd_none(st, k, v, &o1, &o2);
+    st->theta = theta;
+    st->v = v;
+    st->w1 = (int16_t)o1;                                   /* |o| <= word_max <= INT16_MAX */
+    st->w2 = (int16_t)o2;
+    st->n_steps += 1u;
+    *w1 = st->w1;
+    *w2 = st->w2;
+}
+
+void board_step_i64(board_state_t *st, const board_coeffs_t *k, int64_t phi_c, int64_t phi_l,
+                    int16_t *w1, int16_t *w2)
+{
+    int32_t c, l;
+    if (phi_c < INT32_MIN || phi_c > INT32_MAX) {
+        st->sat_phi_c += 1u;
+    }
+    c = ssat32(phi_c);
+    if (phi_l < 0 || phi_l > k->enc_max) {
+        st->sat_phi_l += 1u;
+    }
+    l = (int32_t)clip_int(phi_l, 0, k->enc_max);
+    board_step(st, k, c, l, w1, w2);
+}

@@ -1,0 +1,336 @@
+"""The integer firmware model as a CAN node: it knows only frames.
+
+On every valid ``PLANT_FEEDBACK`` (tag k) the board takes the guidance
+setpoint the host streamed for tag k, runs
+:func:`firmware_model.board_q.board_step` on (phi_c counts, load counts) and
+answers with ``BOARD_COMMAND`` (tag k, both speed words, flags).  Setpoints
+arrive ahead of time (the host leads by a few cycles) and wait in a 16-slot
+table indexed by tag; a setpoint for a cycle already behind the last feedback
+is *late* (counted, dropped).  If the setpoint of cycle k is not there:
+
+- default (free running, what a real board does): hold the last setpoint,
+  count *missing*, set ``CMD_FLAG_SP_HELD`` in the command;
+- ``sync=True`` (lockstep benches): wait for it up to ``sync_timeout`` [s],
+  then hold as above.
+
+Host heartbeat RUN (a transition) resets the controller state
+(:func:`board_reset`), STOP clears the setpoint table.  Every
+``BOARD_STATUS`` divider cycles one status page goes out (mode, state,
+saturation counters, receive error counters); heartbeats every 100 ms.
+Bad frames are counted by the receiver (:class:`hil.wire.protocol.Receiver`) and
+never raise; a send the bus refuses (e.g. bus-off) is counted in ``tx_errors``.
+
+Feedback watchdog (docs/faults.md): while RUN, the board counts the control
+periods without a valid ``PLANT_FEEDBACK``: the tag gap seen at the next valid
+one, the rejected feedback frames since the last valid one, and (free running,
+``sync=False``) the wall clock in units of Ts.  At ``watchdog_periods`` (N,
+default ``params.watchdog.board_periods``) it trips: state FAULT (heartbeat sent at
+once, ``BS_State``), every command is then zero (``CMD_FLAG_WATCHDOG``) and the
+controller is frozen (no step: its integrator and lags keep their values, so
+nothing winds up).  After ``recover_periods`` consecutive valid feedbacks it
+resumes from that state and returns to RUN.
+``watchdog_periods=0`` disables it.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+
+from firmware_model.board_q import board_init, board_reset, board_step, compile_board
+from firmware_model.design import compensator_code
+
+from hil.wire import protocol as P
+from hil.params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params, Watchdog
+
+#: default board watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
+WATCHDOG_PERIODS = Watchdog().board_periods
+RECOVER_PERIODS = Watchdog().board_recover
+#: CMD_Flags bit 3: the command is the watchdog's zero, not the controller's output
+CMD_FLAG_WATCHDOG = 0x08
+
+
+def compile_for(params: Params):
+    """The board's integer coefficients for these parameters (the firmware's const block)."""
+    return compile_board(params.controller, params.plant.gear_ratio, params.plant.omega_rated,
+                         params.interface.load_encoder_bits, speed_word_fullscale=SPEED_WORD_FULLSCALE,
+                         speed_word_max=SPEED_WORD_MAX)
+
+
+class BoardNode:
+    """The board behind CAN.  ``serve()`` runs until ``stop_event`` is set (or ``idle_timeout``)."""
+
+    def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
+                 proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
+                 idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None,
+                 watchdog_periods: int | None = None, recover_periods: int | None = None):
+        if watchdog_periods is None:
+            watchdog_periods = params.watchdog.board_periods
+        if recover_periods is None:
+            recover_periods = params.watchdog.board_recover
+        for name, v in (("watchdog_periods", watchdog_periods), ("recover_periods", recover_periods)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "recover_periods" and v < 1):
+                raise ValueError(f"{name} must be an integer >= {0 if name == 'watchdog_periods' else 1}, "
+                                 f"got {v!r}")
+        self.watchdog_periods = watchdog_periods
+        self.recover_periods = recover_periods
+        self.bus = bus
+        self.params = params
+        self.proto = proto or P.default_protocol()
+        self.sync = sync
+        self.sync_timeout = float(sync_timeout)
+        self.stop_event = stop_event or threading.Event()
+        self.idle_timeout = idle_timeout
+        self.rt_priority = rt_priority
+        self.runs = runs
+        self.coeffs, self.compile_report = compile_for(params)
+        self.mode = compensator_code(params.controller.compensator)
+        self.st = board_init(self.coeffs)
+        self.tx = P.Sender(self.proto, ["BOARD_COMMAND", "BOARD_STATUS", "BOARD_HEARTBEAT"])
+        self.rx = P.Receiver(self.proto, ["PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT"])
+        self.state = P.STATE_READY
+        self.slots: list[int | None] = [None] * P.TAG_MOD
+        self.last_tag: int | None = None
+        self.held = 0                   # the setpoint used when one is missing (counts)
+        self.missing_sp = 0
+        self.late_sp = 0
+        self.steps = 0
+        self.runs_done = 0
+        self._pending: tuple[int, int, float] | None = None   # (tag, load counts, arrival) in sync mode
+        self._host_state: int | None = None
+        self._status_page = 0
+        self._t_boot = time.monotonic()
+        self._t_hb = 0.0
+        self._t_last = time.monotonic()
+        self._div_bs = self.proto.divider("BOARD_STATUS")
+        self._done = False
+        self.tx_errors = 0
+        self._wd_reset()
+        self.wd_trips = 0
+        self.wd_zero_cmds = 0
+        self.wd_log: list[tuple[str, int, str]] = []     # (event, steps so far, reason)
+
+    def _wd_reset(self) -> None:
+        self._wd_tag: int | None = None       # tag of the last valid feedback
+        self._wd_t: float | None = None       # its arrival (monotonic)
+        self._wd_bad = 0                       # rejected feedback frames since then
+        self._wd_ok = 0                        # consecutive valid feedbacks while in FAULT
+
+    # ------------------------------------------------------------------ frames
+    def _send(self, frame_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        except can.CanError:
+            self.tx_errors += 1           # bus-off, full queue: counted, never fatal
+
+    def _heartbeat(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._t_hb >= 0.1:
+            self._t_hb = now
+            up = min(int(now - self._t_boot), 0xFFFF)
+            self._send(self.proto.ID_BOARD_HB, self.tx.pack("BOARD_HEARTBEAT", self.state, up))
+
+    def status_values(self, page: int) -> tuple:
+        s, st, rx = P.sat_u16, self.st, self.rx.stats
+        if page == 0:
+            return (self.mode, self.state, s(st.sat_w1), s(st.sat_w2))
+        if page == 1:
+            return (s(rx.bad_dlc), s(rx.bad_crc), s(rx.stale))
+        if page == 2:
+            return (s(rx.skipped), s(rx.unknown_id), s(self.missing_sp))
+        return (s(self.late_sp), s(st.sat_x), self.steps & 0xFFFF)
+
+    def _status(self, page: int) -> None:
+        self._send(self.proto.ID_BOARD_STATUS, self.tx.pack("BOARD_STATUS", page, *self.status_values(page)))
+
+    def on_frame(self, msg) -> None:
+        """Handle one frame from the bus (never raises for bad frames: they are counted)."""
+        r = self.rx.feed(msg)
+        if r is None:
+            if msg.arbitration_id == self.proto.ID_FEEDBACK and self.watchdog_periods:
+                self._wd_bad += 1
+                if self.state == P.STATE_RUN and self._wd_bad >= self.watchdog_periods:
+                    self._wd_trip(f"{self._wd_bad} invalid feedback frames")
+                self._wd_ok = 0
+            return
+        name, nib, vals = r
+        if name == "PLANT_FEEDBACK":
+            self._on_feedback(nib, vals[0])
+        elif name == "HOST_SETPOINT":
+            self._on_setpoint(nib, vals[0])
+        else:
+            self._on_host(nib)
+
+    def _on_setpoint(self, tag: int, phi_c: int) -> None:
+        pend = self._pending
+        if pend is not None and pend[0] == tag:
+            self._pending = None
+            self._step(tag, phi_c, pend[1], held=False)
+            return
+        if self.last_tag is not None and P.tag_ahead(tag, self.last_tag) <= 0:
+            self.late_sp += 1            # its cycle has been stepped already
+            return
+        self.slots[tag] = phi_c
+
+    def _wd_trip(self, reason: str) -> None:
+        self.state = P.STATE_FAULT
+        self.wd_trips += 1
+        self._wd_ok = 0
+        self._pending = None
+        self.wd_log.append(("trip", self.steps, reason))
+        self._heartbeat(force=True)
+
+    def _wd_feedback(self, tag: int) -> bool:
+        """Watchdog bookkeeping of a valid feedback; True if the board is (still) in FAULT."""
+        if self._wd_tag is not None:
+            missed = max(((tag - self._wd_tag) & 0xF) - 1, self._wd_bad)
+            if self.state == P.STATE_RUN and missed >= self.watchdog_periods:
+                self._wd_trip(f"{missed} periods without valid feedback")
+        ok_run = self._wd_tag is not None and ((tag - self._wd_tag) & 0xF) == 1 and self._wd_bad == 0
+        self._wd_tag = tag
+        self._wd_t = time.monotonic()
+        self._wd_bad = 0
+        if self.state != P.STATE_FAULT:
+            return False
+        self._wd_ok = self._wd_ok + 1 if ok_run or self._wd_ok == 0 else 1
+        if self._wd_ok >= self.recover_periods:
+            self.state = P.STATE_RUN      # resume: the controller state was frozen, not wound up
+            self.wd_log.append(("recover", self.steps, f"{self._wd_ok} valid feedbacks"))
+            self._heartbeat(force=True)
+            return False
+        return True
+
+    def _wd_zero(self, tag: int) -> None:
+        """FAULT: answer with a zero command; the setpoint of that cycle is used up."""
+        self.slots[tag] = None
+        self._send(self.proto.ID_COMMAND, self.tx.pack("BOARD_COMMAND", tag, 0, 0, CMD_FLAG_WATCHDOG))
+        self.last_tag = tag
+        self.wd_zero_cmds += 1
+
+    def _on_feedback(self, tag: int, load: int) -> None:
+        if self.watchdog_periods and self._wd_feedback(tag):
+            self._wd_zero(tag)
+            return
+        if self._pending is not None:    # the previous cycle never got its setpoint
+            ptag, pload, _ = self._pending
+            self._pending = None
+            self._step(ptag, None, pload, held=True)
+        if self.last_tag is not None:
+            gap = (tag - self.last_tag) & 0xF
+            # cycles skipped since the last feedback: their setpoints are dead
+            for j in range(1, gap):
+                self.slots[(self.last_tag + j) & 0xF] = None
+        sp = self.slots[tag]
+        if sp is not None:
+            self.slots[tag] = None
+            self._step(tag, sp, load, held=False)
+        elif self.sync:
+            self.last_tag = tag
+            self._pending = (tag, load, time.monotonic())
+        else:
+            self._step(tag, None, load, held=True)
+
+    def _step(self, tag: int, phi_c: int | None, load: int, held: bool) -> None:
+        if held or phi_c is None:
+            self.missing_sp += 1
+            phi_c = self.held
+            held = True
+        else:
+            self.held = phi_c
+        st = self.st
+        s1, s2 = st.sat_w1, st.sat_w2
+        w1, w2 = board_step(st, self.coeffs, phi_c, load)
+        flags = (P.CMD_FLAG_SP_HELD if held else 0) | (P.CMD_FLAG_SAT_W1 if st.sat_w1 != s1 else 0) | \
+            (P.CMD_FLAG_SAT_W2 if st.sat_w2 != s2 else 0)
+        self._send(self.proto.ID_COMMAND, self.tx.pack("BOARD_COMMAND", tag, w1, w2, flags))
+        self.last_tag = tag
+        self.steps += 1
+        if self.steps % self._div_bs == 0:
+            self._status(self._status_page)
+            self._status_page = (self._status_page + 1) % 4
+
+    def _on_host(self, state: int) -> None:
+        prev = self._host_state
+        self._host_state = state
+        if state == P.STATE_RUN and prev != P.STATE_RUN:
+            board_reset(self.st)
+            self.held = 0
+            self.missing_sp = self.late_sp = self.steps = 0
+            self.last_tag = None
+            self._pending = None
+            self._wd_reset()
+            self.wd_trips = self.wd_zero_cmds = 0
+            self.wd_log = []
+            self.state = P.STATE_RUN
+            self._heartbeat(force=True)
+        elif state == P.STATE_STOP and prev != P.STATE_STOP:
+            self.slots = [None] * P.TAG_MOD
+            self.last_tag = None
+            self._pending = None
+            self._wd_reset()
+            if self.state in (P.STATE_RUN, P.STATE_FAULT):
+                self.state = P.STATE_STOP
+                self.final_burst()
+                self.runs_done += 1
+                if self.runs is not None and self.runs_done >= self.runs:
+                    self._done = True
+            self.state = P.STATE_READY
+
+    def final_burst(self) -> None:
+        """All status pages and a heartbeat at once (end of a run, shutdown)."""
+        for page in range(4):
+            self._status(page)
+        self._heartbeat(force=True)
+
+    # ------------------------------------------------------------------ serving
+    def serve(self) -> None:
+        import gc
+        from hil.wire.transport import set_rt_priority
+        set_rt_priority(self.rt_priority)
+        recv = self.bus.recv
+        on_frame = self.on_frame
+        self._heartbeat(force=True)
+        t_last = time.monotonic()
+        # free running: the watchdog also counts wall-clock periods (lockstep: only the plant's tags)
+        wd_wall = self.watchdog_periods * self.params.controller.Ts \
+            if self.watchdog_periods and not self.sync else None
+        poll = 0.02 if wd_wall is None else min(0.02, wd_wall / 2)
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()            # no collector pauses while serving: the step allocates nothing cyclic
+        gc.disable()
+        try:
+            while not self.stop_event.is_set() and not self._done:
+                msg = recv(poll if self._pending is None else min(poll, self.sync_timeout))
+                now = time.monotonic()
+                if msg is not None:
+                    on_frame(msg)
+                    t_last = now
+                pend = self._pending
+                if pend is not None and now - pend[2] > self.sync_timeout:
+                    self._pending = None
+                    self._step(pend[0], None, pend[1], held=True)
+                if wd_wall is not None and self.state == P.STATE_RUN and self._wd_t is not None \
+                        and now - self._wd_t > wd_wall:
+                    self._wd_trip(f"no valid feedback for {(now - self._wd_t) * 1e3:.1f} ms "
+                                  f"(> {self.watchdog_periods} Ts)")
+                if now - self._t_hb >= 0.1:
+                    self._heartbeat()
+                if self.idle_timeout is not None and now - t_last > self.idle_timeout:
+                    break
+        finally:
+            if gc_was:
+                gc.enable()
+            self.state = P.STATE_STOP
+            try:
+                self.final_burst()
+            except Exception:       # the bus may be gone already at shutdown
+                pass
+
+    def stats(self) -> dict:
+        return {"steps": self.steps, "missing_sp": self.missing_sp, "late_sp": self.late_sp,
+                "rx": self.rx.stats.as_dict(), "saturation": self.st.counters(), "tx_errors": self.tx_errors,
+                "watchdog": {"periods": self.watchdog_periods, "recover_periods": self.recover_periods,
+                             "trips": self.wd_trips, "zero_commands": self.wd_zero_cmds,
+                             "state": P.STATE_NAMES[self.state], "log": list(self.wd_log)}}

@@ -1,0 +1,276 @@
+"""Closed-loop simulation of board + plant: a fast compiled batch path and a Python loop.
+
+Both paths implement the same sampled-data loop, at t_k = k Ts:
+
+    phi_c[k]    = A sin(w t_k)                       guidance [rad], sent as load-encoder counts
+    c_c[k]      = round(phi_c[k] / lsb)              (host side; multi-turn counts)
+    c_L[k]      = absolute_counts(phi_L(t_k), bits)  the load encoder (floor, mod 2^bits)
+    w_ref[k]    = board(c_c[k], c_L[k])              speed references [rad/s], held on [t_k, t_k+1)
+    plant       integrates [t_k, t_k+1) (RK4, ``sim.substeps`` steps)
+
+Sample k of a :class:`Trace` holds the guidance, the plant at t_k, the commands
+computed at t_k and the armature voltages applied right after them.  The
+dynamic error ``theta`` is the physical one, phi_c - phi_L (not quantised).
+
+- :func:`simulate_batch` runs many scenarios (``Params``) with the float
+  reference board compiled in (numba, parallel over scenarios).
+- :func:`run_loop` runs one scenario with any board given as a Python
+  callable ``board_step(c_c, c_L) -> (w1, w2)``: the fixed-point model, a
+  shadow, anything; it is the path equivalence checks and HIL cross-checks use.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+from numba import njit
+
+from firmware_model import reference
+from firmware_model.reference import ReferenceCoeffs, ReferenceController
+from virtual_plant import encoders
+from virtual_plant import model as m
+from virtual_plant.plant import Plant
+
+from hil.params import Params
+
+#: Trace columns recorded per sample (in this order in the compiled kernel).
+SIGNALS = ("phi_c", "phi_load", "w_load", "w_m1", "w_m2", "i1", "i2", "u1", "u2",
+           "tau_g1", "tau_g2", "w1_ref", "w2_ref")
+_COL = {name: j for j, name in enumerate(SIGNALS)}
+
+_controller_step = njit(cache=True)(reference.controller_step)
+_absolute_counts = njit(cache=True)(encoders.absolute_counts)
+
+
+@dataclass
+class Trace:
+    """Sampled signals of one closed-loop run (SI, output side for phi/tau, motor side for w_m/i/u).
+
+    Arrays have shape (n,), sample k at t = k Ts.  ``energy_in`` / ``energy_lost`` are
+    the plant's integrals over the whole run [J]; ``energy_stored`` at the end [J].
+    """
+    params: Params
+    t: np.ndarray
+    data: dict = field(repr=False)
+    energy_in: float = float("nan")
+    energy_lost: float = float("nan")
+    energy_stored: float = float("nan")
+
+    def __getattr__(self, name):
+        data = self.__dict__.get("data")
+        if data is not None and name in data:
+            return data[name]
+        raise AttributeError(name)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Dynamic error phi_c - phi_L [rad]."""
+        return self.data["phi_c"] - self.data["phi_load"]
+
+    @property
+    def tau_m1(self) -> np.ndarray:
+        """Electromagnetic torque of motor 1 [N m, motor side] = k i1."""
+        return self.params.plant.k * self.data["i1"]
+
+    @property
+    def tau_m2(self) -> np.ndarray:
+        return self.params.plant.k * self.data["i2"]
+
+    def as_columns(self) -> dict:
+        cols = {"t": self.t, **self.data, "theta": self.theta, "tau_m1": self.tau_m1, "tau_m2": self.tau_m2}
+        return cols
+
+
+def n_steps_for(params: Params) -> int:
+    """Number of control periods covering the guidance's run length."""
+    return int(round(params.guidance.duration_s / params.controller.Ts))
+
+
+def guidance_angles(params: Params, n: int) -> np.ndarray:
+    """phi_c[k] = A sin(w k Ts) [rad], k = 0..n-1."""
+    g = params.guidance
+    t = np.arange(n) * params.controller.Ts
+    return g.amplitude * np.sin(g.omega_rad_s * t)
+
+
+def _guidance(params: Params, n: int, guidance: np.ndarray | None) -> np.ndarray:
+    """phi_c [rad] per sample: the harmonic guidance, or ``guidance`` checked to have shape (n,)."""
+    phi = guidance_angles(params, n) if guidance is None else np.asarray(guidance, dtype=float)
+    if phi.shape != (n,):
+        raise ValueError(f"guidance must have shape ({n},), got {phi.shape}")
+    return phi
+
+
+def guidance_counts(phi: np.ndarray | float, bits: int):
+    """Host side: angle [rad] -> multi-turn counts, rounded to nearest (half away from zero)."""
+    scale = (1 << bits) / (2.0 * math.pi)
+    a = np.asarray(phi, dtype=float) * scale
+    c = np.sign(a) * np.floor(np.abs(a) + 0.5)
+    return c.astype(np.int64) if np.ndim(c) else int(c)
+
+
+def effective_plant(params: Params):
+    """The ``ideal`` compensator is the drive without backlash: zero the gap for it."""
+    if params.controller.compensator == "ideal":
+        return params.replace(plant={"backlash_deg": 0.0}).plant
+    return params.plant
+
+
+# Serial kernel, released GIL: batches are split across threads by the caller.  (numba's
+# parallel=True lowering changed floating-point results against the Python loop, so the
+# compiled path would no longer be bit-identical to run_loop; threads keep it identical.)
+@njit(cache=True, nogil=True)
+def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
+    B = X0.shape[0]
+    n = cc.shape[0]
+    for b in range(B):
+        x = X0[b].copy()
+        p = P[b]
+        work = np.zeros((5, X0.shape[1]))
+        o = np.zeros(6)
+        mode = int(C[b, 0])
+        xi = 0.0
+        y1 = 0.0
+        y2 = 0.0
+        for k in range(n):
+            cl = _absolute_counts(x[m.X_THL], bits)
+            w1, w2, xi, y1, y2, th, v = _controller_step(
+                cc[k] * lsb, cl * lsb, xi, y1, y2, mode, C[b, 1], C[b, 2], C[b, 3],
+                C[b, 4], C[b, 5], C[b, 6], C[b, 7])
+            m.outputs(x, w1, w2, p, o)
+            r = out[b, k]
+            r[0] = cc[k] * lsb             # columns in the order of SIGNALS
+            r[1] = x[m.X_THL]
+            r[2] = x[m.X_WL]
+            r[3] = x[m.X_W1]
+            r[4] = x[m.X_W2]
+            r[5] = x[m.X_I1]
+            r[6] = x[m.X_I2]
+            r[7] = o[2]
+            r[8] = o[3]
+            r[9] = o[0]
+            r[10] = o[1]
+            r[11] = w1
+            r[12] = w2
+            m.advance(x, w1, w2, Ts, nsub, p, work)
+        xend[b] = x
+
+
+def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend) -> None:
+    """Run the kernel on contiguous slices of the batch, one thread per core."""
+    B = X0.shape[0]
+    nthreads = max(1, min(B, os.cpu_count() or 1))
+    bounds = [(B * j // nthreads, B * (j + 1) // nthreads) for j in range(nthreads)]
+    if nthreads == 1:
+        _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend)
+        return
+    with ThreadPoolExecutor(nthreads) as ex:
+        futs = [ex.submit(_batch_kernel, X0[a:b], P[a:b], C[a:b], cc, lsb, bits, Ts, nsub,
+                          out[a:b], xend[a:b]) for a, b in bounds]
+        for f in futs:
+            f.result()
+
+
+def _check_common(scenarios: Sequence[Params]) -> None:
+    p0 = scenarios[0]
+    for s in scenarios[1:]:
+        if (s.controller.Ts, s.guidance, s.interface, s.sim) != \
+                (p0.controller.Ts, p0.guidance, p0.interface, p0.sim):
+            raise ValueError("a batch shares Ts, guidance, interface and sim settings; "
+                             "run scenarios that differ there in separate batches")
+
+
+def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
+                   max_bytes: int = 256 << 20, progress: Callable[[int], None] | None = None,
+                   guidance: np.ndarray | None = None) -> list[Trace]:
+    """Simulate scenarios with the float reference board; one :class:`Trace` each.
+
+    Scenarios must share Ts, guidance, interface and sim settings (plant and
+    controller may differ).  Runs in groups whose trace memory stays below
+    ``max_bytes``; ``progress(k)`` is called with the number of scenarios done.
+    ``guidance`` optionally replaces phi_c [rad] per sample (shape (n_steps,)).
+    """
+    scenarios = list(scenarios)
+    if not scenarios:
+        return []
+    _check_common(scenarios)
+    p0 = scenarios[0]
+    n = n_steps if n_steps is not None else (len(guidance) if guidance is not None else n_steps_for(p0))
+    if n < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n}")
+    Ts = p0.controller.Ts
+    bits = p0.interface.load_encoder_bits
+    lsb = p0.interface.load_lsb_rad
+    cc = guidance_counts(_guidance(p0, n, guidance), bits).astype(np.float64)
+    t = np.arange(n) * Ts
+    group = max(1, int(max_bytes // (n * len(SIGNALS) * 8)))
+    traces: list[Trace] = []
+    for g0 in range(0, len(scenarios), group):
+        chunk = scenarios[g0:g0 + group]
+        P = np.stack([m.pack_params(effective_plant(s)) for s in chunk])
+        C = np.stack([np.array(ReferenceCoeffs.from_design(s.controller, s.plant.gear_ratio,
+                                                           s.plant.omega_rated).as_tuple(), dtype=float)
+                      for s in chunk])
+        X0 = np.stack([m.initial_state(P[j]) for j in range(len(chunk))])
+        out = np.empty((len(chunk), n, len(SIGNALS)))
+        xend = np.empty_like(X0)
+        _run_threads(X0, P, C, cc, lsb, bits, Ts, p0.sim.substeps, out, xend)
+        for j, s in enumerate(chunk):
+            data = {name: out[j, :, c].copy() for name, c in _COL.items()}
+            traces.append(Trace(params=s, t=t, data=data, energy_in=float(xend[j, m.X_EEL]),
+                                energy_lost=float(xend[j, m.X_ELOSS]),
+                                energy_stored=m.stored_energy(xend[j], P[j])))
+        del out
+        if progress is not None:
+            progress(len(traces))
+    return traces
+
+
+def simulate(params: Params, n_steps: int | None = None) -> Trace:
+    """One scenario with the float reference board (the compiled path)."""
+    return simulate_batch([params], n_steps)[0]
+
+
+def reference_board(params: Params) -> Callable[[int, int], tuple[float, float]]:
+    """The float reference as a ``board_step(c_c, c_L) -> (w1, w2)`` callable (counts in, rad/s out)."""
+    ctrl = ReferenceController(params.controller, params.plant.gear_ratio, params.plant.omega_rated)
+    lsb = params.interface.load_lsb_rad
+
+    def board_step(cc: int, cl: int) -> tuple[float, float]:
+        return ctrl.step(cc * lsb, cl * lsb)
+    board_step.controller = ctrl
+    return board_step
+
+
+def run_loop(params: Params, board_step: Callable[[int, int], tuple[float, float]],
+             n_steps: int | None = None, guidance: np.ndarray | None = None) -> Trace:
+    """Closed loop with any board callable (Python loop, one period per iteration).
+
+    ``board_step(c_c, c_L)`` gets the guidance counts (multi-turn) and the load
+    encoder counts (absolute, single turn) and returns (w1, w2) [rad/s].
+    ``guidance`` optionally overrides phi_c [rad] per sample.
+    """
+    n = n_steps if n_steps is not None else n_steps_for(params)
+    bits = params.interface.load_encoder_bits
+    lsb = params.interface.load_lsb_rad
+    cc = guidance_counts(_guidance(params, n, guidance), bits)
+    plant = Plant(effective_plant(params), params.controller.Ts, params.sim.substeps)
+    out = np.empty((n, len(SIGNALS)))
+    s = plant.sample()
+    for k in range(n):
+        c = int(cc[k])
+        w1, w2 = board_step(c, encoders.absolute_counts(s.phi_load, bits))
+        plant.hold(w1, w2)
+        s = plant.sample()
+        out[k] = (c * lsb, s.phi_load, s.w_load, s.w_m1, s.w_m2, s.i1, s.i2, s.u1, s.u2,
+                  s.tau_g1, s.tau_g2, w1, w2)
+        s = plant.step(w1, w2)
+    data = {name: out[:, c].copy() for name, c in _COL.items()}
+    return Trace(params=params, t=np.arange(n) * params.controller.Ts, data=data,
+                 energy_in=plant.energy_in, energy_lost=plant.energy_lost,
+                 energy_stored=plant.energy_stored)

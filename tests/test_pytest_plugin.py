@@ -1,0 +1,115 @@
+"""The pytest plugin (hil/pytest_plugin.py, entry point pytest11 ``backlash_hil``): the example of
+docs/socketcan-ci.md runs in a pytest subprocess (so the entry point itself is what loads the
+plugin), passes with the board model, and fails when no board is on the channel."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "socketcan-ci.md"
+
+
+def doc_example() -> str:
+    m = re.search(r"```python\n# example: tests/test_my_bench.py\n(.*?)```", DOC.read_text(), re.S)
+    assert m, "the plugin example is missing from docs/socketcan-ci.md"
+    return m.group(1)
+
+
+def test_the_entry_point_registers_the_plugin():
+    from importlib.metadata import entry_points
+    eps = [e for e in entry_points(group="pytest11") if e.name == "backlash_hil"]
+    assert len(eps) == 1 and eps[0].value == "hil.pytest_plugin"
+
+
+def test_doc_example_passes_with_the_board_model(pytester):
+    pytester.makepyfile(test_my_bench=doc_example())
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider")
+    r.assert_outcomes(passed=2)
+
+
+def test_doc_example_fails_without_a_board(pytester):
+    pytester.makepyfile(test_my_bench=doc_example())
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-board", "external",
+                                      "--hil-start-timeout", "1.5", "-k", "harmonic")
+    r.assert_outcomes(failed=1)
+    r.stdout.fnmatch_lines(["*BenchError: no board heartbeat on the bus within 1.5 s*"])
+
+
+def test_fixtures_options_and_markers(pytester):
+    pytester.makepyfile(test_fx="""
+        import pytest
+        from hil.bench.plant_node import PlantNode
+        from hil.bench.board_node import BoardNode
+        from hil.pytest_plugin import ExternalBoard
+
+        def test_model_nodes(hil_plant, hil_board, hil_channel, hil_config):
+            assert isinstance(hil_plant, PlantNode) and isinstance(hil_board, BoardNode)
+            assert hil_config.interface == "virtual" and hil_channel.startswith("hil-pytest-")
+
+        @pytest.mark.hil_params(plant={"backlash_deg": 0.25}, controller={"compensator": "cross"})
+        def test_marker(hil_params, hil_board):
+            assert hil_params.plant.backlash_deg == 0.25
+            assert hil_board.params is hil_params
+
+        def test_bus_sees_the_board_heartbeat(hil_board, hil_bus):
+            from hil.wire import protocol as P
+            ids = set()
+            for _ in range(50):
+                m = hil_bus.recv(0.1)
+                if m is not None:
+                    ids.add(m.arbitration_id)
+                if P.default_protocol().ID_BOARD_HB in ids:
+                    break
+            assert P.default_protocol().ID_BOARD_HB in ids
+
+        def test_unknown_scenario(hil_harness):
+            with pytest.raises(ValueError, match="unknown scenario 'sprint'"):
+                hil_harness.run("sprint", cycles=10)
+    """)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider")
+    r.assert_outcomes(passed=4)
+    bad = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-board", "fpga", "-k", "model")
+    bad.assert_outcomes(errors=1)
+    bad.stdout.fnmatch_lines(["*hil board must be one of*"])
+
+
+def test_plugin_can_be_disabled(pytester):
+    pytester.makepyfile(test_off="def test_x(hil_harness):\n    pass\n")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:backlash_hil")
+    r.assert_outcomes(errors=1)
+    r.stdout.fnmatch_lines(["*fixture 'hil_harness' not found*"])
+
+
+def test_harness_run_injects_faults(pytester):
+    pytester.makepyfile(test_fault="""
+        import pytest
+        from hil.faults.campaign import Fault
+
+        @pytest.fixture
+        def hil_config(hil_config):
+            return hil_config.replace(cmd_timeout=0.05)
+
+        def test_crc_burst_trips_the_watchdogs(hil_harness):
+            burst = Fault("corrupt_crc", "PLANT_FEEDBACK", start=200, stop=230)
+            res = hil_harness.run("harmonic", cycles=600, faults=[burst])
+            f = res.results["faults"]
+            assert f["injected"][0]["injected"] == 30
+            assert res.results["nodes"]["board"]["bad_crc"] == 30
+            assert [e for e, *_ in f["plant"]["watchdog_log"]] == ["trip", "recover"]
+            assert [e for e, *_ in f["board"]["watchdog_log"]] == ["trip", "recover"]
+            assert not res.passed
+            again = hil_harness.run("harmonic", cycles=300)       # the wrappers pass everything again
+            assert "faults" not in again.results
+            assert again.results["shadow"]["checked"] == 300
+
+        def test_external_board_frames_cannot_be_disturbed(hil_harness, hil_config):
+            assert hil_config.board == "external"
+            with pytest.raises(ValueError, match="the board is external"):
+                hil_harness.run("harmonic", cycles=10, faults=[Fault("drop", "BOARD_COMMAND", rate=0.1)])
+    """)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "-k", "crc_burst")
+    r.assert_outcomes(passed=1)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "-k", "external", "--hil-board", "external")
+    r.assert_outcomes(passed=1)
