@@ -8,13 +8,16 @@ Layers, bottom up (the full description and the decisions are in
    receiver that lost sync (noise, a cable plugged in mid-frame, a board reset)
    resynchronises at the next ``0x00``: at most one frame is lost.  Overhead is
    one byte per started 254 bytes plus the two delimiters.
-2. **Frame**: ``type:u8 | seq:u8 | ack:u8 | payload[0..MAX_PAYLOAD] | crc:u16 big-endian``.
+2. **Frame**: ``type:u8 | seq:u8 | ack:u8 | len:u8 | payload[len] | crc:u16 big-endian``
+   (link version 2; ``len`` = payload bytes, checked against the decoded length, so a lost
+   trailing byte can never pass as a shorter frame, see docs/serial-link.md).
    ``seq`` counts the sender's frames modulo 256 (gaps = lost frames); ``ack``
    is the ``seq`` of the last frame the sender received from the other side
    (the bridge matches a command to the feedback that caused it and measures
    the round trip with it).  ``crc`` is **CRC-16/CCITT-FALSE** (poly 0x1021,
    init 0xFFFF, no reflection, xorout 0; check value 0x29B1 over ``b"123456789"``)
-   computed over type, seq, ack and payload.
+   computed over type, seq, ack, len and payload.  A frame whose seq repeats one of the last
+   :data:`REPLAY_WINDOW` sequence numbers is a replay: counted and dropped.
 3. **Message types** (:data:`MessageType`): the CAN frames that reach or
    leave the board (feedback, setpoint, motor encoders, heartbeats in;
    commands, status, heartbeat out) plus the link-local HELLO.
@@ -127,7 +130,7 @@ def cobs_max_encoded_len(n: int) -> int:
 
 # --------------------------------------------------------------------------- frames
 
-HEADER_LEN = 3          # type, seq, ack
+HEADER_LEN = 4          # type, seq, ack, len
 CRC_LEN = 2
 #: Largest payload: a CAN FD data field.  Classic CAN frames use at most 8.
 MAX_PAYLOAD = 64
@@ -136,7 +139,13 @@ MAX_RAW_LEN = HEADER_LEN + MAX_PAYLOAD + CRC_LEN
 MAX_ENCODED_LEN = cobs_max_encoded_len(MAX_RAW_LEN)
 DELIMITER = b"\x00"
 #: Version carried in the HELLO payload; a receiver refuses (counts) other versions.
-LINK_VERSION = 1
+#: 2: explicit length byte (version 1 delivered a frame whose CRC low byte is 0 one byte short
+#: when its last wire byte was lost).
+LINK_VERSION = 2
+#: A frame whose seq equals one of the last REPLAY_WINDOW accepted sequence numbers (the last
+#: one included) is a replay: counted in ``replays`` and dropped.  A true gap of more than
+#: 256 - REPLAY_WINDOW frames aliases onto the window and costs at most REPLAY_WINDOW more frames.
+REPLAY_WINDOW = 32
 
 
 class MessageType(enum.IntEnum):
@@ -261,13 +270,13 @@ class Frame:
 
 
 def encode_frame(frame: Frame) -> bytes:
-    """Frame -> wire bytes: 0x00 + COBS(type seq ack payload crc16) + 0x00.
+    """Frame -> wire bytes: 0x00 + COBS(type seq ack len payload crc16) + 0x00.
 
     The leading delimiter ends whatever noise reached the line since the last
     frame, so that noise on an idle line costs no frame; back to back frames
     thus have an empty block (``00 00``) between them, which receivers ignore.
     """
-    raw = bytes((frame.type, frame.seq, frame.ack)) + bytes(frame.payload)
+    raw = bytes((frame.type, frame.seq, frame.ack, len(frame.payload))) + bytes(frame.payload)
     crc = crc16_ccitt_false(raw)
     return DELIMITER + cobs_encode(raw + bytes((crc >> 8, crc & 0xFF))) + DELIMITER
 
@@ -281,6 +290,8 @@ def decode_frame(block: bytes | bytearray) -> Frame:
         raise FramingError(f"frame of {len(raw)} bytes exceeds {MAX_RAW_LEN}")
     if crc16_ccitt_false(raw) != 0:          # residue of CRC-16/CCITT-FALSE with the CRC appended is 0
         raise CrcError("CRC-16 mismatch")
+    if raw[3] != len(raw) - HEADER_LEN - CRC_LEN:   # truncated (or padded) under a good CRC
+        raise FramingError(f"length field {raw[3]} but {len(raw) - HEADER_LEN - CRC_LEN} payload bytes")
     return Frame(raw[0], raw[1], raw[2], bytes(raw[HEADER_LEN:-CRC_LEN]))
 
 
@@ -311,6 +322,7 @@ class LinkStats:
     seq_gaps: int = 0           # times a frame's seq was not last + 1
     frames_lost: int = 0        # sum of the gaps (frames missing by sequence number)
     hellos: int = 0             # HELLO frames received (peer (re)starts)
+    replays: int = 0            # valid frames dropped because their seq was seen recently
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -330,10 +342,12 @@ class StreamDecoder:
     _buf: bytearray = field(default_factory=bytearray)
     _overflow: bool = False
     _last_seq: int | None = None
+    _last_hello: bool = False
 
     def reset_sequence(self) -> None:
         """Forget the last sequence number (the next frame starts a new count)."""
         self._last_seq = None
+        self._last_hello = False
 
     def feed(self, chunk: bytes | bytearray | memoryview) -> list[Frame]:
         """Consume ``chunk``; return the frames it completed, in order."""
@@ -366,8 +380,8 @@ class StreamDecoder:
                 st.framing_errors += 1
                 self._resync(len(block) + 1)
                 continue
-            self._track(frame)
-            out.append(frame)
+            if self._track(frame):
+                out.append(frame)
 
     def _append(self, data: bytes) -> None:
         if self._overflow or not data:
@@ -385,19 +399,32 @@ class StreamDecoder:
         self.stats.resyncs += 1
         self.stats.discarded_bytes += n
 
-    def _track(self, frame: Frame) -> None:
+    def _track(self, frame: Frame) -> bool:
+        """Sequence bookkeeping of a valid frame; False for a replay (counted, not delivered).
+
+        A HELLO re-bases the count (the peer restarted) unless it repeats the HELLO just
+        accepted; any other frame whose seq is within the last :data:`REPLAY_WINDOW` accepted
+        numbers is a replay.
+        """
         st = self.stats
-        st.frames += 1
+        last = self._last_seq
+        d = None if last is None else (frame.seq - last) & 0xFF
         if frame.type == MessageType.HELLO:
+            if d == 0 and self._last_hello:
+                st.replays += 1
+                return False
             st.hellos += 1
-            self._last_seq = frame.seq
-            return
-        if self._last_seq is not None:
-            gap = (frame.seq - self._last_seq - 1) & 0xFF
-            if gap:
+        elif d is not None:
+            if d == 0 or d > 256 - REPLAY_WINDOW:
+                st.replays += 1
+                return False
+            if d != 1:
                 st.seq_gaps += 1
-                st.frames_lost += gap
+                st.frames_lost += d - 1
+        st.frames += 1
         self._last_seq = frame.seq
+        self._last_hello = frame.type == MessageType.HELLO
+        return True
 
 
 @dataclass

@@ -260,6 +260,7 @@ def test_bridge_counts_a_board_reset(bench):
     assert _cycle(plant, tx, 0) is not None
     os.write(pty.fd, sl.DELIMITER + sl.FrameEncoder().hello(sl.ROLE_BOARD))   # board rebooted
     os.write(pty.fd, sl.DELIMITER + sl.FrameEncoder(seq=9).hello(sl.ROLE_BOARD))
+    board.bus.encoder.seq = 10     # the rebooted board numbers its frames on from its HELLO
     assert _cycle(plant, tx, 1) is not None
     assert bridge.stats.board_resets == 2
 

@@ -27,7 +27,7 @@ def parse(argv):
 def test_budget_option_prints_the_uart_budget(capsys):
     assert bridge_cmd.run(parse(["--serial", "loop://", "--budget"])) == 0
     out = capsys.readouterr().out
-    assert "standard rate 1500000 baud" in out and "1110 kbit/s" in out
+    assert "standard rate 1500000 baud" in out and "1190 kbit/s" in out
 
 
 def test_bad_options_are_clear_errors():

@@ -127,9 +127,9 @@ def test_frame_rejects_bad_fields():
 
 
 def test_wire_len_of_a_classic_can_frame():
-    # 3 header + 8 data + 2 CRC = 13 raw bytes -> 14 COBS bytes -> 16 with both delimiters
-    assert sl.wire_len(8) == 16
-    assert len(sl.encode_frame(sl.Frame(1, 0, 0, b"\xff" * 8))) == 16
+    # 4 header + 8 data + 2 CRC = 14 raw bytes -> 15 COBS bytes -> 17 with both delimiters
+    assert sl.wire_len(8) == 17
+    assert len(sl.encode_frame(sl.Frame(1, 0, 0, b"\xff" * 8))) == 17
 
 
 def _is_free_of_frames(garbage: bytes) -> bool:
@@ -151,6 +151,7 @@ def _is_free_of_frames(garbage: bytes) -> bool:
 def test_stream_split_merged_reads_with_garbage_between_frames(fs, garbage, cuts):
     """Frames separated by arbitrary garbage, fed in arbitrary chunk sizes: all arrive, in order."""
     garbage = garbage[:len(fs) + 1]
+    fs = [sl.Frame(f.type, i, f.ack, f.payload) for i, f in enumerate(fs)]   # one sender: seq counts up
     for g in garbage:
         assume(_is_free_of_frames(g))
         assume(len(g) <= sl.MAX_ENCODED_LEN)   # longer runs are tested separately (overflow)
@@ -267,9 +268,9 @@ def test_idle_fill_is_not_an_error():
 
 
 def test_required_baud_arithmetic():
-    # one 8-byte frame each way at 1 kHz: 2 * 16 bytes * 10 bit / (0.5 * 1 ms) = 640 kbit/s
-    assert sl.required_baud(1e-3, [8], [8]) == pytest.approx(640_000)
-    assert sl.pick_baud(640_000) == 921_600
+    # one 8-byte frame each way at 1 kHz: 2 * 17 bytes * 10 bit / (0.5 * 1 ms) = 680 kbit/s
+    assert sl.required_baud(1e-3, [8], [8]) == pytest.approx(680_000)
+    assert sl.pick_baud(680_000) == 921_600
     assert sl.pick_baud(115_200) == 115_200
     with pytest.raises(ValueError, match="no standard UART rate"):
         sl.pick_baud(10e6)
@@ -324,17 +325,17 @@ def test_link_map_refuses_a_board_frame_without_a_type(monkeypatch):
 
 
 def test_baud_budget_for_the_default_1khz_cycle():
-    """Hand count from the DBC lengths: wire = 1 + (3 + dlc + 2 + 1) + 1 for dlc < 249."""
+    """Hand count from the DBC lengths: wire = 1 + (4 + dlc + 2 + 1) + 1 for dlc < 248."""
     from hil.params import Params
     Ts = Params().controller.Ts
     db, down, up = _board_messages_from_dbc()
-    wire = lambda m: 3 + m.length + 2 + 1 + 2                       # noqa: E731
+    wire = lambda m: 4 + m.length + 2 + 1 + 2                       # noqa: E731
     fb, cmd = db.get_message_by_name("PLANT_FEEDBACK"), db.get_message_by_name("BOARD_COMMAND")
     b = sl.baud_budget(Ts)
-    assert (b.critical_down, b.critical_up) == (wire(fb), wire(cmd)) == (14, 15)
-    assert (b.busiest_down, b.busiest_up) == (sum(map(wire, down)), sum(map(wire, up))) == (68, 43)
-    assert b.required_critical == pytest.approx((14 + 15) * 10 / (0.5 * Ts))
-    assert b.required_busiest == pytest.approx((68 + 43) * 10 / Ts)
+    assert (b.critical_down, b.critical_up) == (wire(fb), wire(cmd)) == (15, 16)
+    assert (b.busiest_down, b.busiest_up) == (sum(map(wire, down)), sum(map(wire, up))) == (73, 46)
+    assert b.required_critical == pytest.approx((15 + 16) * 10 / (0.5 * Ts))
+    assert b.required_busiest == pytest.approx((73 + 46) * 10 / Ts)
     assert b.baud == 1_500_000
 
 
