@@ -80,21 +80,22 @@ def variant() -> str:
     return v
 
 
+def variant_flags(var: str | None = None) -> tuple:
+    """The extra compiler flags of a variant (the sanitizers for ``sanitize``)."""
+    return SANITIZE_FLAGS if (var or variant()) == "sanitize" else ()
+
+
 def library_path(var: str | None = None) -> str:
     """Build (first use) and return the path of the board library of variant ``var``."""
     var = var or variant()
-    flags = SANITIZE_FLAGS if var == "sanitize" else ()
-    return str(build_shared(SOURCES, flags, INCLUDE_DIRS, name=f"board-{var}"))
+    return str(build_shared(SOURCES, variant_flags(var), INCLUDE_DIRS, name=f"board-{var}"))
 
 
-@lru_cache(maxsize=None)
-def lib(var: str | None = None) -> C.CDLL:
-    """The loaded board library (with argtypes set)."""
-    var = var or variant()
-    if var == "sanitize" and not asan_loaded():
+def _load(path: str) -> C.CDLL:
+    if "sanitize" in os.path.basename(path) and not asan_loaded():
         raise BuildError("the sanitizer build loads only with ASan preloaded: run the process through "
                          "firmware_model.c_build.run_sanitized (LD_PRELOAD=libasan.so)")
-    L = C.CDLL(library_path(var))
+    L = C.CDLL(path)
     P = C.POINTER
     L.board_init.argtypes = [P(BoardStateC), P(CoeffsC)]
     L.board_init.restype = C.c_int32
@@ -114,7 +115,7 @@ def lib(var: str | None = None) -> C.CDLL:
 
 
 def coeffs_struct(k: BoardCoeffs, version: int | None = None) -> CoeffsC:
-    """The ``board_coeffs_t`` of ``k`` (stamped with board.h's version); ValueError if C refuses it."""
+    """The ``board_coeffs_t`` of ``k`` (stamped with board.h's version); ValueError if it does not fit."""
     c = CoeffsC()
     c.version = coeffs_version() if version is None else version
     for f in FIELDS:
@@ -126,70 +127,121 @@ def coeffs_struct(k: BoardCoeffs, version: int | None = None) -> CoeffsC:
     return c
 
 
+class CBoard:
+    """The board_q API on one loaded library (``path``: a build of :data:`SOURCES`)."""
+    COUNTERS = COUNTERS
+    compile_board = staticmethod(compile_board)
+
+    def __init__(self, path: str):
+        self.path = str(path)
+        self.lib = _load(self.path)
+        self._step = self.lib.board_step_i64
+
+    def check_coeffs(self, c: CoeffsC) -> int:
+        """``board_init`` on a scratch state: BOARD_OK, BOARD_E_VERSION or BOARD_E_COEFFS."""
+        return self.lib.board_init(C.byref(BoardStateC()), C.byref(c))
+
+    def _bind(self, st: BoardStateC, k: BoardCoeffs) -> CoeffsC:
+        if getattr(st, "_k", None) is not k:
+            c = coeffs_struct(k)
+            rc = self.check_coeffs(c)
+            if rc != BOARD_OK:
+                why = "version stamp" if rc == BOARD_E_VERSION else "a coefficient outside what compile_board produces"
+                raise ValueError(f"board_init refused the coefficients ({why}): {k}")
+            st._k, st._kc = k, c
+        return st._kc
+
+    def board_init(self, coeffs: BoardCoeffs) -> BoardStateC:
+        """New board state at rest (C ``board_init``); ValueError if C refuses the coefficients."""
+        st = BoardStateC()
+        self.lib.board_init(C.byref(st), C.byref(self._bind(st, coeffs)))
+        return st
+
+    def board_reset(self, st: BoardStateC) -> None:
+        """Reset every state, signal and counter to zero (C ``board_reset``)."""
+        self.lib.board_reset(C.byref(st))
+
+    def board_step(self, st: BoardStateC, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
+        """One period in C (``board_step_i64``); the contract of :func:`firmware_model.board_q.board_step`."""
+        kc = st._kc if getattr(st, "_k", None) is k else self._bind(st, k)
+        c, l = int(phi_c_counts), int(phi_l_counts)
+        if not _I64_MIN <= c <= _I64_MAX:
+            c = _I64_MAX if c > 0 else _I64_MIN
+        if not _I64_MIN <= l <= _I64_MAX:
+            l = _I64_MAX if l > 0 else _I64_MIN
+        self._step(C.byref(st), C.byref(kc), c, l, C.byref(st, _W1), C.byref(st, _W2))
+        return st.w1, st.w2
+
+    def run(self, st: BoardStateC, k: BoardCoeffs, phi_c, phi_l, trace: bool = False) -> dict:
+        """Batch entry: n steps in one C call over int64 arrays ``phi_c``, ``phi_l`` (shape (n,)).
+
+        Returns ``{"w1", "w2"}`` (int64 arrays (n,)) and with ``trace`` also every column of
+        :data:`TRACE_COLUMNS` (after each step).  ``st`` carries over (call again to continue).
+        """
+        import numpy as np
+        kc = self._bind(st, k)
+        c = np.ascontiguousarray(phi_c, dtype=np.int64)
+        l = np.ascontiguousarray(phi_l, dtype=np.int64)
+        if c.shape != l.shape or c.ndim != 1:
+            raise ValueError(f"phi_c and phi_l must be 1-d arrays of one length, got {c.shape} and {l.shape}")
+        n = len(c)
+        w = np.empty((n, 2), dtype=np.int16)
+        tr = np.empty((n, len(TRACE_COLUMNS)), dtype=np.int64) if trace else None
+        self.lib.board_run_i64(C.byref(st), C.byref(kc), n, c.ctypes.data, l.ctypes.data, w.ctypes.data,
+                               tr.ctypes.data if trace else None)
+        out = {"w1": w[:, 0].astype(np.int64), "w2": w[:, 1].astype(np.int64)}
+        if trace:
+            out.update({name: tr[:, i] for i, name in enumerate(TRACE_COLUMNS)})
+        return out
+
+    def run_case(self, coeffs: BoardCoeffs, phi_c, phi_l) -> dict:
+        """From init over one input sequence: the columns of a golden-vector case (``hil.equiv.vectors``):
+        inputs, every trace column, and ``sat`` = the sum of the counters."""
+        import numpy as np
+        out = self.run(self.board_init(coeffs), coeffs, phi_c, phi_l, trace=True)
+        out["phi_c"] = np.asarray(phi_c, dtype=np.int64)
+        out["phi_l"] = np.asarray(phi_l, dtype=np.int64)
+        out["sat"] = sum(out["sat_" + c] for c in COUNTERS)
+        return out
+
+
+@lru_cache(maxsize=None)
+def default() -> CBoard:
+    """The board of this process's variant (built on first use)."""
+    return CBoard(library_path())
+
+
+def lib() -> C.CDLL:
+    return default().lib
+
+
 def check_coeffs(c: CoeffsC) -> int:
     """``board_init`` on a scratch state: BOARD_OK, BOARD_E_VERSION or BOARD_E_COEFFS."""
-    return lib().board_init(C.byref(BoardStateC()), C.byref(c))
-
-
-def _bind(st: BoardStateC, k: BoardCoeffs) -> CoeffsC:
-    if getattr(st, "_k", None) is not k:
-        c = coeffs_struct(k)
-        rc = check_coeffs(c)
-        if rc != BOARD_OK:
-            raise ValueError(f"board_init refused the coefficients ({'version stamp' if rc == BOARD_E_VERSION else 'a coefficient outside what compile_board produces'}): {k}")
-        st._k, st._kc = k, c
-    return st._kc
+    return default().check_coeffs(c)
 
 
 def board_init(coeffs: BoardCoeffs) -> BoardStateC:
     """New board state at rest (C ``board_init``); ValueError if C refuses the coefficients."""
-    st = BoardStateC()
-    _bind(st, coeffs)
-    lib().board_init(C.byref(st), C.byref(st._kc))
-    return st
+    return default().board_init(coeffs)
 
 
 def board_reset(st: BoardStateC) -> None:
     """Reset every state, signal and counter to zero (C ``board_reset``)."""
-    lib().board_reset(C.byref(st))
+    default().board_reset(st)
 
 
 def board_step(st: BoardStateC, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
-    """One control period in C (``board_step_i64``); same contract as :func:`firmware_model.board_q.board_step`."""
-    kc = st._kc if getattr(st, "_k", None) is k else _bind(st, k)
-    c, l = int(phi_c_counts), int(phi_l_counts)
-    if not _I64_MIN <= c <= _I64_MAX:
-        c = _I64_MAX if c > 0 else _I64_MIN
-    if not _I64_MIN <= l <= _I64_MAX:
-        l = _I64_MAX if l > 0 else _I64_MIN
-    _step(C.byref(st), C.byref(kc), c, l, C.byref(st, _W1), C.byref(st, _W2))
-    return st.w1, st.w2
-
-
-def _step(*a):                       # replaced by the C function on first use (keeps import free of the build)
-    global _step
-    _step = lib().board_step_i64
-    return _step(*a)
+    """One control period in C; same contract as :func:`firmware_model.board_q.board_step`."""
+    global board_step
+    board_step = default().board_step            # rebinds itself: later calls skip this indirection
+    return board_step(st, k, phi_c_counts, phi_l_counts)
 
 
 def run(st: BoardStateC, k: BoardCoeffs, phi_c, phi_l, trace: bool = False) -> dict:
-    """Batch entry: n steps in one C call over int64 arrays ``phi_c``, ``phi_l`` (shape (n,)).
+    """Batch entry (:meth:`CBoard.run`)."""
+    return default().run(st, k, phi_c, phi_l, trace)
 
-    Returns ``{"w1", "w2"}`` (int64 arrays (n,)) and with ``trace`` also every column of
-    :data:`TRACE_COLUMNS` (after each step).  ``st`` carries over (call again to continue).
-    """
-    import numpy as np
-    kc = _bind(st, k)
-    c = np.ascontiguousarray(phi_c, dtype=np.int64)
-    l = np.ascontiguousarray(phi_l, dtype=np.int64)
-    if c.shape != l.shape or c.ndim != 1:
-        raise ValueError(f"phi_c and phi_l must be 1-d arrays of one length, got {c.shape} and {l.shape}")
-    n = len(c)
-    w = np.empty((n, 2), dtype=np.int16)
-    tr = np.empty((n, len(TRACE_COLUMNS)), dtype=np.int64) if trace else None
-    lib().board_run_i64(C.byref(st), C.byref(kc), n, c.ctypes.data, l.ctypes.data, w.ctypes.data,
-                        tr.ctypes.data if trace else None)
-    out = {"w1": w[:, 0].astype(np.int64), "w2": w[:, 1].astype(np.int64)}
-    if trace:
-        out.update({name: tr[:, i] for i, name in enumerate(TRACE_COLUMNS)})
-    return out
+
+def run_case(coeffs: BoardCoeffs, phi_c, phi_l) -> dict:
+    """Golden-vector runner (:meth:`CBoard.run_case`), for ``hil.equiv.vectors.replay``."""
+    return default().run_case(coeffs, phi_c, phi_l)
