@@ -5,11 +5,74 @@ the table; nothing here is tuned to agree with the paper.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
+
+from hil.study import paper as _paper
+
 
 
 def _fmt(x) -> str:
     return "none found" if x is None else f"{x:.3g}"
+
+
+#: verdict of a claim whose test reads a NaN or a missing number (never "reproduced")
+NOT_COMPUTABLE = "not computable (NaN)"
+#: "close to the ideal model": peak error within this share of the ideal drive's (as for bias, row 2)
+CLOSE_ERR_MAX = 0.05
+#: "an increase in accuracy": the share of the backlash's peak-error degradation (none - ideal) removed
+ACCURACY_GAIN_SHARE = 0.5
+#: "compensates the gap after idling": standstill p-p within this factor of the ideal drive's
+#: (the bias search's no-self-oscillation factor, hil.study.paper.STANDSTILL_FACTOR)
+IDLE_FACTOR = _paper.STANDSTILL_FACTOR
+
+
+def _finite(*xs) -> bool:
+    """True when every x is a finite number (None, NaN and inf are not)."""
+    for x in xs:
+        if x is None or isinstance(x, bool):
+            if x is None:
+                return False
+            continue
+        if not math.isfinite(float(x)):
+            return False
+    return True
+
+
+def _cross_accuracy_claims(add, ideal: dict, none: dict, c02: dict, c10: dict) -> None:
+    """The three accuracy claims of the cross scheme at small T (Sec. 6), each with its stated test."""
+    ei, en, ec, e1 = (m["err_max_mdeg"] for m in (ideal, none, c02, c10))
+    ri, rn, rc = (m["residual_mdeg"] for m in (ideal, none, c02))
+    si, sn, sc = (m["standstill_pp_mdeg"] for m in (ideal, none, c02))
+    add("Cross, small T: the dynamics of the main movement is close to the ideal model",
+        "Sec. 6",
+        f"T = 0.2 s: max error {ec:.1f} mdeg (ideal {ei:.1f}, none {en:.1f}); residual {rc:.2f} mdeg "
+        f"(ideal {ri:.2f}, none {rn:.2f})",
+        abs(ec - ei) <= CLOSE_ERR_MAX * ei and rc <= _paper.RESIDUAL_FACTOR * ri,
+        inputs=(ei, en, ec, ri, rc),
+        note=f"Test: |err max - ideal| <= {100 * CLOSE_ERR_MAX:g} % of ideal (as for bias, row 2) and residual <= "
+             f"{_paper.RESIDUAL_FACTOR:g} x ideal (the no-self-oscillation factor of the bias search). At T = 0.2 s "
+             f"eta_el is {100 * c02['eta_el']:.1f} % against {100 * none['eta_el']:.1f} % with no compensation: "
+             "where cross is efficient it is close to the uncompensated drive, not to the ideal one.")
+    gain = (en - ec) / (en - ei) if _finite(en, ec, ei) and en != ei else float("nan")
+    better = ec < e1 and ec < en
+    add("Cross, small T: an increase in the accuracy of operation (the dynamic error is lower, Fig. 7a)",
+        "Sec. 6, Fig. 7a",
+        f"max error {ec:.1f} mdeg at T = 0.2 s vs {e1:.1f} at T = 1 s and {en:.1f} with none; "
+        f"share of the backlash's degradation removed {100 * gain:.0f} %",
+        (True if gain >= ACCURACY_GAIN_SHARE else "partially") if better else False,
+        f"Test: err max at T = 0.2 s below both T = 1 s and none; 'reproduced' when it also removes at least "
+        f"{100 * ACCURACY_GAIN_SHARE:g} % of the peak-error increase the backlash causes ((none - cross) / "
+        "(none - ideal)), 'partially' when lower but by less.",
+        inputs=(ei, en, ec, e1, gain))
+    add("Cross: compensates for the gap caused by prolonged idling periods",
+        "Sec. 6",
+        f"standstill p-p at T = 0.2 s {sc:.2f} mdeg (ideal {si:.2f}, none {sn:.2f})",
+        sc <= IDLE_FACTOR * si,
+        f"Test: the standstill test (a {_paper.STANDSTILL_STEP_DEG:g} deg guidance step held "
+        f"{_paper.STANDSTILL_RUN_S:g} s, p-p of theta over the last {_paper.STANDSTILL_WINDOW_S:g} s) gives p-p <= {IDLE_FACTOR:g} x the ideal drive's, "
+        "the bias search's criterion for 'no self-oscillation'.",
+        inputs=(si, sn, sc))
 
 
 def _scen(results: dict, prefix: str) -> dict:
@@ -28,10 +91,13 @@ def claims(results: dict) -> list[dict]:
     mono = all(b <= a + 0.005 for a, b in zip(eta, eta[1:]))
     out = []
 
-    def add(claim, paper, ours, ok, note=""):
-        out.append({"claim": claim, "paper": paper, "ours": ours,
-                    "verdict": "reproduced" if ok is True else ("not reproduced" if ok is False else ok),
-                    "note": note})
+    def add(claim, paper, ours, ok, note="", inputs=()):
+        """``inputs``: the numbers the test reads; a NaN or missing one makes the verdict "not computable"."""
+        if not _finite(*inputs):
+            verdict = NOT_COMPUTABLE
+        else:
+            verdict = "reproduced" if ok is True else ("not reproduced" if ok is False else ok)
+        out.append({"claim": claim, "paper": paper, "ours": ours, "verdict": verdict, "note": note})
 
     add("Backlash degrades the tracking against the ideal drive",
         "Sec. 2, Fig. 2 (qualitative)",
@@ -39,54 +105,60 @@ def claims(results: dict) -> list[dict]:
         f"{none['residual_mdeg']:.2f} vs {ideal['residual_mdeg']:.2f} mdeg; standstill p-p "
         f"{none['standstill_pp_mdeg']:.2f} vs {ideal['standstill_pp_mdeg']:.2f} mdeg",
         none["err_max_mdeg"] > 1.1 * ideal["err_max_mdeg"] and none["residual_mdeg"] > 1.5 * ideal["residual_mdeg"],
-        "RMS error is dominated by the loop's tracking lag and barely changes; the backlash shows in the "
+        inputs=(none["err_max_mdeg"], ideal["err_max_mdeg"], none["residual_mdeg"], ideal["residual_mdeg"]),
+        note="RMS error is dominated by the loop's tracking lag and barely changes; the backlash shows in the "
         "peak error, the residual self-oscillation and the standstill limit cycle.")
     add("Bias (displacement signals) restores dynamics close to the ideal drive",
         "Fig. 6a",
         f"delta = {bias_s['delta_deg']:g} deg: max error {bias['err_max_mdeg']:.1f} mdeg (ideal "
         f"{ideal['err_max_mdeg']:.1f}), residual {bias['residual_mdeg']:.2f} mdeg (ideal {ideal['residual_mdeg']:.2f})",
-        abs(bias["err_max_mdeg"] - ideal["err_max_mdeg"]) <= 0.05 * ideal["err_max_mdeg"])
+        abs(bias["err_max_mdeg"] - ideal["err_max_mdeg"]) <= 0.05 * ideal["err_max_mdeg"],
+        inputs=(bias["err_max_mdeg"], ideal["err_max_mdeg"]))
     add("Bias: thrust torques exceed the required total torque",
         "Fig. 6b",
         f"peak mutual {bias['mutual_peak_pct']:.2f} % vs peak net load torque {bias['load_torque_peak_pct']:.2f} % "
         f"(of one motor's rated output torque); opposition {100 * bias['opp_fraction']:.0f} % of the time",
-        bias["mutual_peak_pct"] > bias["load_torque_peak_pct"])
+        bias["mutual_peak_pct"] > bias["load_torque_peak_pct"],
+        inputs=(bias["mutual_peak_pct"], bias["load_torque_peak_pct"]))
     pk_b = max(bias["torque1_peak_pct"], bias["torque2_peak_pct"])
     pk_i = max(ideal["torque1_peak_pct"], ideal["torque2_peak_pct"])
     add("Bias: one channel develops almost twice the required torque",
         "Sec. 6, Fig. 6b",
         f"peak motor torque {pk_b:.2f} % vs ideal {pk_i:.2f} % of rated (ratio {pk_b / pk_i:.2f})",
-        1.6 <= pk_b / pk_i <= 2.4,
-        "'The required torque' read as the ideal drive's peak motor torque on the same guidance; "
+        1.6 <= pk_b / pk_i <= 2.4, inputs=(pk_b, pk_i, pk_b / pk_i if pk_i else None),
+        note="'The required torque' read as the ideal drive's peak motor torque on the same guidance; "
         "'almost twice' tested as a ratio in 1.6..2.4.")
     add("Bias: efficiency does not exceed 30 % (40 % in Sec. 6) in steady motion",
         "Fig. 6c; Sec. 6", f"eta_el = {100 * bias['eta_el']:.1f} % (eta_reg {100 * bias['eta_reg']:.1f} %)",
-        bias["eta_el"] <= 0.40,
-        "The bias level is the smallest on our grid without self-oscillation (docs/paper-study.md); "
+        bias["eta_el"] <= 0.40, inputs=(bias["eta_el"],),
+        note="The bias level is the smallest on our grid without self-oscillation (docs/paper-study.md); "
         "a larger delta lowers eta_el further (see the other bias scenarios).")
     add("Cross, T = 0.2 s: no thrust torques",
         "Fig. 7b", f"opposition fraction {100 * c02['opp_fraction']:.2f} % (threshold 1 %)",
-        not c02["thrust_torques"])
+        not c02["thrust_torques"], inputs=(c02["opp_fraction"],))
     add("Cross, T = 0.2 s: efficiency approaches 80 % (up to 85 %)",
-        "Fig. 7c; Sec. 6", f"eta_el = {100 * c02['eta_el']:.1f} %", 0.75 <= c02["eta_el"] <= 0.90)
+        "Fig. 7c; Sec. 6", f"eta_el = {100 * c02['eta_el']:.1f} %", 0.75 <= c02["eta_el"] <= 0.90,
+        inputs=(c02["eta_el"],))
     add("Cross, T = 0.2 s: efficiency about two times that of the bias scheme",
-        "Conclusion 3", f"ratio {c02['eta_el'] / bias['eta_el']:.2f}", c02["eta_el"] >= 1.8 * bias["eta_el"])
+        "Conclusion 3", f"ratio {c02['eta_el'] / bias['eta_el']:.2f}", c02["eta_el"] >= 1.8 * bias["eta_el"],
+        inputs=(c02["eta_el"], bias["eta_el"]))
+    _cross_accuracy_claims(add, ideal, none, c02, c10)
     add("Cross, T = 1.0 s: thrust torques in almost the entire range",
         "Fig. 8b", f"opposition fraction {100 * c10['opp_fraction']:.1f} % of the steady window",
         True if c10["opp_fraction"] > 0.5 else ("partially" if c10["thrust_torques"] else False),
-        "Present, but in our model for less than the whole range when the fraction is below 50 %.")
+        inputs=(c10["opp_fraction"],), note="Present, but in our model for less than the whole range when the fraction is below 50 %.")
     add("Cross, T = 1.0 s: efficiency 30-40 %",
-        "Fig. 8c", f"eta_el = {100 * c10['eta_el']:.1f} %", 0.30 <= c10["eta_el"] <= 0.40,
-        "Our thrust torques at T = 1 s are smaller than the paper's: the amplifiers' speed-loop gain and "
+        "Fig. 8c", f"eta_el = {100 * c10['eta_el']:.1f} %", 0.30 <= c10["eta_el"] <= 0.40, inputs=(c10["eta_el"],),
+        note="Our thrust torques at T = 1 s are smaller than the paper's: the amplifiers' speed-loop gain and "
         "the friction (not given in the paper, calibrated here) set how strongly the lagged channel "
         "pushes against the other; we did not tune them to match.")
     add("Efficiency does not increase with T", "Fig. 9",
-        "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono,
-        "Non-increasing within 0.5 percentage points between neighbouring sweep points.")
+        "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono, inputs=tuple(eta),
+        note="Non-increasing within 0.5 percentage points between neighbouring sweep points.")
     add("Transition point T* = 0.65 s", "Sec. 5, Fig. 10",
         f"T* = {_fmt(s1['transition_T'])} s (first sweep point with thrust: {_fmt(s1['transition_T_grid'])} s)",
         s1["transition_T"] is not None and abs(s1["transition_T"] - 0.65) <= 0.1,
-        "T* depends on the amplifiers' speed parameters (the paper says so too, Sec. 5) and on the friction; "
+        note="T* depends on the amplifiers' speed parameters (the paper says so too, Sec. 5) and on the friction; "
         "the paper gives neither, so our calibrated defaults place T* where they place it. T* is the "
         "smallest T with opposition fraction > 1 %, refined by bisection between sweep points.")
     add("Twice the backlash moves the transition point right", "Sec. 5",
