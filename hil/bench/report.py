@@ -104,15 +104,15 @@ def plot(res: dict, path: Path) -> bool:
     t = tr.t
     ax[0].plot(t, np.degrees(tr.phi_c), label="phi_c (guidance)")
     ax[0].plot(t, np.degrees(tr.phi_load), "--", label="phi_load (encoder)")
-    ax[0].set_ylabel("deg")
+    ax[0].set_ylabel("angle [deg]")
     ax[0].legend(loc="upper right")
     ax[1].plot(t, tr.theta * mdeg, color="C3")
-    ax[1].set_ylabel("theta [mdeg]")
+    ax[1].set_ylabel("theta = phi_c - phi_load [mdeg]")
     T_out = params.plant.T_rated_out
     ax[2].plot(t, 100 * tr.tau_g1 / T_out, label="gear 1")
     ax[2].plot(t, 100 * tr.tau_g2 / T_out, label="gear 2")
     ax[2].plot(t, 100 * (tr.tau_g1 + tr.tau_g2) / T_out, "k", lw=0.8, label="sum")
-    ax[2].set_ylabel("torque [% N T_rated]")
+    ax[2].set_ylabel("gear torque [% of one motor's\nrated torque at the output]")
     ax[2].legend(loc="upper right")
     k = ser["k"]
     step = max(1, len(k) // 20000)
