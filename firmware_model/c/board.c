@@ -12,14 +12,28 @@ void lag_init_q31(board_lag_t *s)
     s->reserved = 0u;
 }
 
+/* Count one saturation: a branch, so that the common (unsaturated) path costs no memory access.
+ * BOARD_MEASURE_NO_COUNTERS (a measurement build only, never a firmware) drops the counting, so that
+ * the instruction count of the bookkeeping can be measured as a difference (docs/porting.md). */
+static inline void count(uint32_t *counter, uint32_t flag)
+{
+#ifdef BOARD_MEASURE_NO_COUNTERS
+    (void)counter;
+    (void)flag;
+#else
+    if (flag)
+        *counter += 1u;
+#endif
+}
+
 /* One lag step (lag_step_q31): acc += a_q * (x - y) exactly (q63, saturating); y = rnd(acc >> shift). */
 static inline int32_t lag_step_q31(board_lag_t *s, int32_t a_q, int shift, int32_t x)
 {
     uint32_t se, sa;
     const int32_t y = lag_q63(&s->acc, s->y, a_q, x, shift, &se, &sa);
     s->y = y;
-    s->sat_e += se;
-    s->sat_acc += sa;
+    count(&s->sat_e, se);
+    count(&s->sat_acc, sa);
     return y;
 }
 
@@ -84,10 +98,10 @@ static inline void bcd_cross(board_state_t *st, const board_coeffs_t *k, int32_t
     const int32_t y2 = lag_step_q31(&st->lag2, k->a2_q, k->a2_shift, p);
     *w1 = add_mul_shift_rnd_clip(p, y1, k->gain_q, k->gain_shift, k->word_max, &st->th1, &st1, &sw1);
     *w2 = add_mul_shift_rnd_clip(n, y2, k->gain_q, k->gain_shift, k->word_max, &st->th2, &st2, &sw2);
-    st->sat_th1 += st1;
-    st->sat_th2 += st2;
-    st->sat_w1 += sw1;
-    st->sat_w2 += sw2;
+    count(&st->sat_th1, st1);
+    count(&st->sat_th2, st2);
+    count(&st->sat_w1, sw1);
+    count(&st->sat_w2, sw2);
 }
 
 /* BCD bias: th1 = v + delta, th2 = v + (-delta). */
@@ -96,10 +110,10 @@ static inline void bcd_bias(board_state_t *st, const board_coeffs_t *k, int32_t 
     uint32_t st1, st2, sw1, sw2;
     *w1 = add_mul_shift_rnd_clip(v, k->delta_q, k->gain_q, k->gain_shift, k->word_max, &st->th1, &st1, &sw1);
     *w2 = add_mul_shift_rnd_clip(v, k->neg_delta_q, k->gain_q, k->gain_shift, k->word_max, &st->th2, &st2, &sw2);
-    st->sat_th1 += st1;
-    st->sat_th2 += st2;
-    st->sat_w1 += sw1;
-    st->sat_w2 += sw2;
+    count(&st->sat_th1, st1);
+    count(&st->sat_th2, st2);
+    count(&st->sat_w1, sw1);
+    count(&st->sat_w2, sw2);
 }
 
 /* BCD none: th1 = th2 = v, one word (w2 = w1, same counter). */
@@ -110,8 +124,8 @@ static inline void bcd_none(board_state_t *st, const board_coeffs_t *k, int32_t 
     st->th2 = v;
     *w1 = mul_shift_rnd_clip(k->gain_q, v, k->gain_shift, k->word_max, &sw);
     *w2 = *w1;
-    st->sat_w1 += sw;
-    st->sat_w2 += sw;
+    count(&st->sat_w1, sw);
+    count(&st->sat_w2, sw);
 }
 
 void board_step(board_state_t *st, const board_coeffs_t *k, int32_t phi_c, int32_t phi_l,
@@ -129,8 +143,8 @@ void board_step(board_state_t *st, const board_coeffs_t *k, int32_t phi_c, int32
     const int32_t theta = wrap_diff_counts(phi_c, l, k->bits);
     pi_q63(theta, k->frac, st->x_acc, k->x_to_a, k->ki_q, k->x_max_q, &v, &x_acc, &sat_v, &sat_x);
     st->x_acc = x_acc;
-    st->sat_v += sat_v;
-    st->sat_x += sat_x;
+    count(&st->sat_v, sat_v);
+    count(&st->sat_x, sat_x);
     if (k->mode == BOARD_COMP_CROSS)
         bcd_cross(st, k, v, &o1, &o2);
     else if (k->mode == BOARD_COMP_BIAS)

@@ -79,6 +79,38 @@ static inline int32_t ssat32_flag(int64_t x, uint32_t *sat)
     return (int32_t)x;
 }
 
+/** a + b saturated to q31 (__QADD); *sat = 1 if it saturated, else 0. */
+static inline int32_t add_q31_flag(int32_t a, int32_t b, uint32_t *sat)
+{
+#if FP_HAVE_ADD_OVERFLOW
+    int32_t r;
+    if (__builtin_add_overflow(a, b, &r)) {
+        *sat = 1u;
+        return a < 0 ? INT32_MIN : INT32_MAX;
+    }
+    *sat = 0u;
+    return r;
+#else
+    return ssat32_flag((int64_t)a + b, sat);
+#endif
+}
+
+/** a - b saturated to q31 (__QSUB); *sat = 1 if it saturated, else 0. */
+static inline int32_t sub_q31_flag(int32_t a, int32_t b, uint32_t *sat)
+{
+#if FP_HAVE_ADD_OVERFLOW
+    int32_t r;
+    if (__builtin_sub_overflow(a, b, &r)) {
+        *sat = 1u;
+        return a < 0 ? INT32_MIN : INT32_MAX;
+    }
+    *sat = 0u;
+    return r;
+#else
+    return ssat32_flag((int64_t)a - b, sat);
+#endif
+}
+
 /** Symmetric clip to [-m, m], m >= 0 (speed words to +-32767). */
 static inline int64_t clip_sym(int64_t x, int64_t m)
 {
@@ -201,8 +233,14 @@ static inline int64_t mac_q63(int64_t acc, int32_t a, int32_t b) { return add_sa
 /** Arithmetic shift right of a q63 by 0 <= n <= 63: floor(x / 2^n) (relies on (1) above). */
 static inline int64_t asr_q63(int64_t x, int n) { return x >> n; }
 
-/** Right shift by 1 <= n <= 62 with ROUND HALF UP: floor(x / 2^n + 1/2), (x >> n) + ((x >> (n-1)) & 1). */
-static inline int64_t rshift_rnd_q63(int64_t x, int n) { return (x >> n) + ((x >> (n - 1)) & 1); }
+/** Right shift by 1 <= n <= 62 with ROUND HALF UP: floor(x / 2^n + 1/2), (x >> n) + ((x >> (n-1)) & 1).
+ *  Written with one variable 64-bit shift, t = x >> (n-1), then (t >> 1) + (t & 1): the same value
+ *  (x >> n == t >> 1 for an arithmetic shift), no overflow, and half the cost on a 32-bit core. */
+static inline int64_t rshift_rnd_q63(int64_t x, int n)
+{
+    const int64_t t = x >> (n - 1);
+    return (t >> 1) + (t & 1);
+}
 
 /** rnd((q63)a*b >> n) for 1 <= n <= 62, round half up; exact in q63 (|a*b| <= 2^62). */
 static inline int64_t mul_shift_rnd_q63(int32_t a, int32_t b, int n) { return rshift_rnd_q63((int64_t)a * b, n); }
@@ -223,7 +261,7 @@ static inline int32_t wrap_diff_counts(int32_t a, int32_t b, int bits)
 static inline int32_t lag_q63(int64_t *acc, int32_t y, int32_t a, int32_t x, int n,
                               uint32_t *sat_e, uint32_t *sat_acc)
 {
-    const int32_t e = ssat32_flag((int64_t)x - y, sat_e);
+    const int32_t e = sub_q31_flag(x, y, sat_e);
     const int64_t s = add_sat_q63_flag(*acc, (int64_t)a * e, sat_acc);
     *acc = s;
     return ssat32(rshift_rnd_q63(s, n));
@@ -243,13 +281,13 @@ static inline int32_t mul_shift_rnd_clip(int32_t a, int32_t b, int n, int32_t m,
 /** PI step: *v = add_q31(shift_q31(theta, f), rshift_rnd_q63(acc, n));
  *  *acc_out = clip_int(mac_q63(acc, ki, theta), -lim, lim); *v uses acc BEFORE its update.
  *  *sat_v = 1 if v saturated, *sat_x = 1 if the accumulator clipped.
- *  0 <= f <= 31, 1 <= n <= 62, 0 <= lim < INT64_MAX.  Python raises when rnd(acc >> n) is not q31;
+ *  0 <= f <= 30, 1 <= n <= 62, 0 <= lim < INT64_MAX.  Python raises when rnd(acc >> n) is not q31;
  *  here that sum is formed in int64 and saturated (board_init refuses coefficients that allow it). */
 static inline void pi_q63(int32_t theta, int f, int64_t acc, int n, int32_t ki, int64_t lim,
                           int32_t *v, int64_t *acc_out, uint32_t *sat_v, uint32_t *sat_x)
 {
     uint32_t ignore;
-    const int32_t t = ssat32((int64_t)theta * (int64_t)(((uint64_t)1) << f));
+    const int32_t t = ssat32((int64_t)theta * (int32_t)(1u << f));   /* theta << f, one 32x32 multiply */
     const int64_t x = rshift_rnd_q63(acc, n);
     *v = ssat32_flag((int64_t)t + x, sat_v);
     /* the q63 saturation of mac_q63 cannot change the result: the clip below is tighter (lim < INT64_MAX) */
@@ -264,7 +302,7 @@ static inline void pi_q63(int32_t theta, int f, int64_t acc, int n, int32_t ki, 
 static inline int32_t add_mul_shift_rnd_clip(int32_t a, int32_t b, int32_t g, int n, int32_t m,
                                              int32_t *th, uint32_t *sat_th, uint32_t *sat_w)
 {
-    *th = ssat32_flag((int64_t)a + b, sat_th);
+    *th = add_q31_flag(a, b, sat_th);
     return mul_shift_rnd_clip(g, *th, n, m, sat_w);
 }
 
