@@ -33,7 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
-from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, clip_int,
+from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, as_int, clip_int,
                          lag_q63, mul_shift_rnd_clip, pi_q63, ssat32, wrap_diff_counts)
 
 #: largest fraction of the angle format A (more buys nothing: G * 2^-16 is far below a speed-word LSB)
@@ -340,14 +340,19 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     phi_c_counts: multi-turn guidance, q31 counts (wider values saturate, counted ``phi_c``);
     phi_l_counts: absolute single-turn load encoder in [0, 2^b) (outside: clipped, counted ``phi_l``).
     Returns (w1, w2): int16 speed words, clipped to +-word_max (counted ``w1``/``w2``).
-    Never raises for integer inputs.
+    Never raises for integer inputs; numpy integers are converted to int (no wrap), anything
+    else raises TypeError naming the argument.
     """
     # ---- inputs (the range checks only decide whether to call the saturating helper)
     c = phi_c_counts
+    if type(c) is not int:                                     # numpy ints would wrap silently: convert
+        c = as_int(c, "board_step phi_c_counts")
     if not -2147483648 <= c <= 2147483647:
         c = ssat32(c)
         st.sat_phi_c += 1
     l = phi_l_counts
+    if type(l) is not int:
+        l = as_int(l, "board_step phi_l_counts")
     enc_max = k.enc_max
     if not 0 <= l <= enc_max:
         l = clip_int(l, 0, enc_max)

@@ -46,6 +46,22 @@ def _need(x: int, lo: int, hi: int, what: str) -> None:
         raise OverflowError(f"{what} operand {x} does not fit [{lo}, {hi}]")
 
 
+# ----------------------------------------------------------------- inputs
+def as_int(x, what: str) -> int:
+    """An integer input as a Python ``int``: numpy integers are converted (no wrap, the value is kept).
+
+    Python ints pass unchanged; anything without ``__index__`` (float, str, None, numpy floats) raises
+    TypeError naming ``what``.  Needed because numpy int32 arithmetic wraps silently where these
+    helpers rely on Python's unbounded ints to see an overflow (C: the caller's types are fixed).
+    """
+    if type(x) is int:
+        return x
+    index = getattr(type(x), "__index__", None)            # operator.index without the import
+    if index is None:
+        raise TypeError(f"{what} must be an integer, got {type(x).__name__} {x!r}")
+    return int(index(x))
+
+
 # ----------------------------------------------------------------- saturation
 def ssat(x: int, bits: int) -> int:
     """CMSIS ``__SSAT(x, bits)``: saturate to signed ``bits`` width [-2^(bits-1), 2^(bits-1)-1]. Never raises."""

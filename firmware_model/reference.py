@@ -8,7 +8,7 @@ the single definition used everywhere (simulation, equivalence, HIL shadow).
 Equations, per control period Ts (k = sample index; angles in rad at the
 output shaft, speeds in rad/s at the motor):
 
-    theta[k]  = wrap(phi_c[k] - phi_L[k])                 dynamic error, wrapped to [-pi, pi)
+    theta[k]  = wrap(phi_c[k] - phi_L[k])                 dynamic error, wrapped to [-pi, pi); half a turn -> -pi
     v[k]      = theta[k] + x[k]                           PI output (angle units)
     x[k+1]    = clamp(x[k] + (Ts/Ti) theta[k], +-x_max)   ONE integrator shared by both channels
     BCD:
@@ -56,6 +56,8 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
     """
     d = phi_c - phi_l
     theta = d - TWO_PI * math.floor((d + math.pi) / TWO_PI)
+    if theta > math.pi - 1e-14 * (abs(phi_c) + abs(phi_l) + 4.0):   # half-turn tie -> -pi, as the integer model
+        theta -= TWO_PI                                               # (docs/fixed-point.md, "wrap rule")
     v = theta + x
     xn = x + ki_ts * theta
     if xn > x_max:
