@@ -12,6 +12,8 @@ SAME discretisation as the float reference (:mod:`firmware_model.reference`)::
         cross: p = max(v, 0), n = min(v, 0)
                y1 <- y1 + a1 (n - y1),  y2 <- y2 + a2 (p - y2)   [q63 acc, A * 2^SL]
                th1 = p + y1,  th2 = n + y2
+        fade : b = rnd(kf (vf - min(|v|, vf)) >> SF),  th1 = v + b, th2 = v - b
+        envfade: y1 <- y1 + af (|v| - y1)  [q63 acc, A * 2^SE],  b from y1 as in fade
     w_i    = clip(round(G * th_i), +-SPEED_WORD_MAX)            [speed words]
 
 Formats (all chosen by :func:`compile_board`, documented in docs/fixed-point.md):
@@ -32,7 +34,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
+from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign, compensator_code
 from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, as_int, clip_int,
                          lag_q63, mul_shift_rnd_clip, pi_q63, ssat32, wrap_diff_counts)
 
@@ -67,6 +69,12 @@ class BoardCoeffs:
     gain_q: int
     gain_shift: int
     word_max: int           # symmetric clip of the speed words (SPEED_WORD_MAX)
+    # fade / envfade (docs/compensators.md): b = rnd(kf_q (vf_q - min(|v| or y1, vf_q)) >> kf_shift)
+    vf_q: int = 0           # fade width v_f in A
+    kf_q: int = 0           # fade slope delta / v_f: kf_q / 2^kf_shift
+    kf_shift: int = 1
+    af_q: int = 0           # envfade: envelope lag coefficient af_q / 2^af_shift (state: lag1)
+    af_shift: int = 1
     # derived constants (kept so that the step does no arithmetic on coefficients)
     enc_max: int = field(init=False)
     x_to_a: int = field(init=False)
@@ -196,7 +204,7 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
         raise _bad("x_max = omega_max/(N Kv)", x_max_counts, "counts does not fit q31 counts: Kv * N too small")
 
     # --- angle format A: largest signal = half a turn + x_max (+ delta for bias), + 1 count margin
-    a_max_counts = half + x_max_counts + (delta_counts if mode == COMP_BIAS else 0.0) + 1.0
+    a_max_counts = half + x_max_counts + (delta_counts if mode in (COMP_BIAS, COMP_FADE, COMP_ENVFADE) else 0.0) + 1.0
     frac = None
     for f in range(F_MAX, -1, -1):
         if a_max_counts * 2.0 ** f <= INT32_MAX:
@@ -226,6 +234,7 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
         return q, s, a
     a1_q, a1_s, a1 = lag("lag coefficient a1 = 1-exp(-Ts/T1)", T1)
     a2_q, a2_s, a2 = lag("lag coefficient a2 = 1-exp(-Ts/T2)", T2)
+    vf_q, kf_q, kf_s, af_q, af_s, fade_rep = _compile_fade(design, counts_per_rad, frac, delta_q, lag)
 
     # --- output gain: speed words per A LSB
     g = gain / (counts_per_rad * 2.0 ** frac) / word_lsb
@@ -233,7 +242,8 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
 
     coeffs = BoardCoeffs(bits=b, mode=mode, frac=frac, ki_q=ki_q, ki_shift=sx, x_max_q=x_max_q,
                          delta_q=delta_q, a1_q=a1_q, a1_shift=a1_s, a2_q=a2_q, a2_shift=a2_s,
-                         gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max)
+                         gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max,
+                         vf_q=vf_q, kf_q=kf_q, kf_shift=kf_s, af_q=af_q, af_shift=af_s)
 
     def realised_T(q: int, s: int) -> float:
         a = q / 2.0 ** s
@@ -249,6 +259,7 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
         CoeffReport("a2", "-", a2, a2_q / 2.0 ** a2_s, f"q31 {a2_q} / 2^{a2_s}"),
         CoeffReport("T2", "s", T2, realised_T(a2_q, a2_s), "-Ts / ln(1 - a2)"),
         CoeffReport("gain", "words/A", g, gain_q / 2.0 ** gain_s, f"q31 {gain_q} / 2^{gain_s}"),
+        *fade_rep(realised_T),
     ]
     formats = {
         "theta": f"q31 counts, [-2^{b - 1}, 2^{b - 1})",
@@ -260,6 +271,47 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
     lsb = {"count_rad": 1.0 / counts_per_rad, "A_rad": 1.0 / (counts_per_rad * 2.0 ** frac),
            "word_rad_s": word_lsb, "omega_max_rad_s": omega_max, "a_max_q": a_max_q}
     return coeffs, CompileReport(entries=tuple(ent), formats=formats, lsb=lsb)
+
+
+def _compile_fade(design: ControllerDesign, counts_per_rad: float, frac: int, delta_q: int, lag):
+    """Fade coefficients: vf_q (A), kf_q / 2^SF = delta / v_f, the envelope lag af (T_f); and their reports.
+
+    kf is quantised against the realised vf_q and delta_q (kf = delta_q / vf_q), so that the bias
+    at v = 0, rnd(kf_q vf_q >> SF), is delta_q within one LSB; kf_q * vf_q < 2^62 (q63 product).
+    """
+    import math
+    v_f = _finite_pos("controller.v_f_deg [deg]", design.v_f_deg)
+    T_f = _finite_pos("controller.T_f [s]", design.T_f, allow_zero=True)
+    vf_q = int(round(math.radians(v_f) * counts_per_rad * 2.0 ** frac))
+    if not 1 <= vf_q <= INT32_MAX:
+        raise _bad("controller.v_f_deg", design.v_f_deg, f"does not fit q31 in format A = counts * 2^{frac} "
+                                                       f"(needs 1 <= v_f * 2^{frac} counts <= 2^31 - 1)")
+    kf = delta_q / vf_q
+    kf_q, kf_s = _quantise("fade slope k_f = delta / v_f", kf, "q31 / 2^SF, product q63", 62,
+                           range_ok=lambda s, q: q * vf_q < 2.0 ** 62 and (q * vf_q) / 2.0 ** s < INT32_MAX)
+    af_q, af_s, af = lag("envelope lag coefficient a_f = 1-exp(-Ts/T_f)", T_f)
+
+    def report(realised_T) -> list:
+        lsb = 1.0 / 2.0 ** frac
+        b0 = ((kf_q * vf_q) >> kf_s) + (((kf_q * vf_q) >> (kf_s - 1)) & 1)
+        return [CoeffReport("v_f", "counts", math.radians(v_f) * counts_per_rad, vf_q * lsb, f"q31 {vf_q} / 2^{frac}"),
+                CoeffReport("k_f", "-", design.delta_deg / v_f, kf_q / 2.0 ** kf_s, f"q31 {kf_q} / 2^{kf_s}"),
+                CoeffReport("delta_f", "counts", math.radians(design.delta_deg) * counts_per_rad, b0 * lsb,
+                            "rnd(k_f v_f) at v = 0"),
+                CoeffReport("a_f", "-", af, af_q / 2.0 ** af_s, f"q31 {af_q} / 2^{af_s}"),
+                CoeffReport("T_f", "s", T_f, realised_T(af_q, af_s), "-Ts / ln(1 - a_f)")]
+    return vf_q, kf_q, kf_s, af_q, af_s, report
+
+
+def fade_bias_q31(a: int, vf: int, kf: int, n: int) -> int:
+    """Fade bias b = rnd(kf * (vf - min(a, vf)) >> n), round half up; a >= 0, vf, kf >= 0 q31, 1 <= n <= 62.
+
+    0 <= b <= rnd(kf vf >> n) <= 2^31 - 1 (compile_board), so nothing saturates: no flag.
+    """
+    if not (0 <= a <= 2147483647 and 0 <= vf <= 2147483647 and 0 <= kf <= 2147483647):
+        raise OverflowError(f"fade_bias_q31 operands {a}, {vf}, {kf} are not non-negative q31")
+    p = kf * (vf - (a if a < vf else vf))
+    return (p >> n) + ((p >> (n - 1)) & 1)
 
 
 # ======================================================================== state (integers)
@@ -401,6 +453,23 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
             st.sat_th1 += 1
         if sat_th2:
             st.sat_th2 += 1
+    elif mode == 3 or mode == 4:                               # COMP_FADE, COMP_ENVFADE
+        a = v if v >= 0 else (2147483647 if v == -2147483648 else -v)    # abs_q31 (saturating)
+        if mode == 4:                                          # envelope y1 <- y1 + af (|v| - y1)
+            lag = st.lag1
+            lag.acc, a, sat_e, sat_acc = lag_q63(lag.acc, lag.y, k.af_q, a, k.af_shift)
+            lag.y = a
+            if sat_e:
+                lag.sat_e += 1
+            if sat_acc:
+                lag.sat_acc += 1
+        b = fade_bias_q31(a, k.vf_q, k.kf_q, k.kf_shift)
+        th1, w1, sat_th1, sat_w1 = add_mul_shift_rnd_clip(v, b, g, sg, wm)       # th1 = v + b
+        th2, w2, sat_th2, sat_w2 = add_mul_shift_rnd_clip(v, -b, g, sg, wm)      # th2 = v - b
+        if sat_th1:
+            st.sat_th1 += 1
+        if sat_th2:
+            st.sat_th2 += 1
     else:                                                      # COMP_NONE: th1 = th2 = v
         th1 = th2 = v
         w1, sat_w1 = mul_shift_rnd_clip(g, v, sg, wm)
@@ -420,5 +489,5 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     return w1, w2
 
 
-assert (COMP_NONE, COMP_BIAS, COMP_CROSS) == (0, 1, 2)
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE) == (0, 1, 2, 3, 4)
 assert INT64_MAX == 9223372036854775807 and INT32_MIN < 0

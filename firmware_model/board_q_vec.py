@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .board_q import COUNTERS, BoardCoeffs
-from .design import COMP_BIAS, COMP_CROSS
+from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
 
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 _I64_MIN, _I64_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
@@ -102,6 +102,15 @@ def batch_step(st: BatchStateQ, k: BoardCoeffs, phi_c: np.ndarray, phi_l: np.nda
         u1, u2 = p + st.y1, n + st.y2
     elif k.mode == COMP_BIAS:
         u1, u2 = v + k.delta_q, v - k.delta_q
+    elif k.mode in (COMP_FADE, COMP_ENVFADE):
+        a = np.minimum(np.abs(v), _I32_MAX)                  # abs_q31 (saturating)
+        if k.mode == COMP_ENVFADE:
+            st.acc1, st.y1, es, as_ = _lag_v(st.acc1, st.y1, k.af_q, k.af_shift, a)
+            cnt[:, _IDX["e1"]] += es
+            cnt[:, _IDX["acc1"]] += as_
+            a = st.y1
+        b = rshift_rnd_q63_v(k.kf_q * (k.vf_q - np.minimum(a, k.vf_q)), k.kf_shift)   # 0 <= kf_q vf_q < 2^62
+        u1, u2 = v + b, v - b
     else:
         u1 = u2 = v
     th1, th2 = ssat32_v(u1), ssat32_v(u2)

@@ -18,6 +18,10 @@ output shaft, speeds in rad/s at the motor):
               y1[k] = (1 - a1) y1[k-1] + a1 n[k]          Lag_T1(n)
               y2[k] = (1 - a2) y2[k-1] + a2 p[k]          Lag_T2(p)
               theta1 = p + y1[k],  theta2 = n + y2[k]
+      fade :  b = k_f (v_f - min(|v|, v_f)),  k_f = delta / v_f     (delta at v = 0, 0 for |v| >= v_f)
+              theta1 = v + b,  theta2 = v - b
+      envfade: y1[k] = (1 - a_f) y1[k-1] + a_f |v[k]|          e = Lag_Tf(|v|), the envelope of |v|
+              b = k_f (v_f - min(y1[k], v_f)),  theta1 = v + b,  theta2 = v - b
     omega_ref_i = clip(N Kv theta_i, +-omega_max)         held until the next sample
 
 Lag discretisation (the same everywhere, float and integer): matched pole with
@@ -31,7 +35,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .design import COMP_BIAS, COMP_CROSS, COMP_NONE, ControllerDesign, compensator_code
+from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign, compensator_code
 
 TWO_PI = 2.0 * math.pi
 
@@ -43,13 +47,15 @@ def lag_coeff(T: float, Ts: float) -> float:
     return 1.0 if T == 0.0 else 1.0 - math.exp(-Ts / T)
 
 
-def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, gain, w_max):
+def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, gain, w_max,
+                    vf=1.0, kf=0.0, af=1.0):
     """One control period of the float reference.
 
     Args (floats unless stated): phi_c, phi_l guidance / load angle [rad];
-    x integrator state [rad]; y1, y2 lag states [rad]; mode (int) COMP_*;
-    ki_ts = Ts/Ti [-]; x_max integrator clamp [rad]; delta bias [rad];
-    a1, a2 lag coefficients [-]; gain = N Kv [1/s]; w_max speed limit [rad/s].
+    x integrator state [rad]; y1, y2 lag states [rad] (envfade: y1 is the envelope);
+    mode (int) COMP_*; ki_ts = Ts/Ti [-]; x_max integrator clamp [rad]; delta bias [rad];
+    a1, a2 lag coefficients [-]; gain = N Kv [1/s]; w_max speed limit [rad/s];
+    vf fade width [rad]; kf = delta / vf fade slope [-]; af envelope lag coefficient [-].
 
     Returns (w1, w2, x_next, y1, y2, theta, v): speed references [rad/s],
     next states, dynamic error and PI output [rad].
@@ -74,6 +80,14 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
     elif mode == 1:          # COMP_BIAS
         th1 = v + delta
         th2 = v - delta
+    elif mode == 3 or mode == 4:    # COMP_FADE, COMP_ENVFADE
+        av = v if v >= 0.0 else -v
+        if mode == 4:
+            y1 = (1.0 - af) * y1 + af * av
+            av = y1
+        b = kf * (vf - (av if av < vf else vf))
+        th1 = v + b
+        th2 = v - b
     else:                    # COMP_NONE
         th1 = v
         th2 = v
@@ -90,7 +104,7 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
     return w1, w2, xn, y1, y2, theta, v
 
 
-assert (COMP_NONE, COMP_BIAS, COMP_CROSS) == (0, 1, 2)  # literals used in controller_step
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE) == (0, 1, 2, 3, 4)  # literals used in controller_step
 
 
 @dataclass(frozen=True)
@@ -104,6 +118,9 @@ class ReferenceCoeffs:
     a2: float
     gain: float
     w_max: float
+    vf: float = 1.0      # fade width [rad]
+    kf: float = 0.0      # fade slope delta / vf [-]
+    af: float = 1.0      # envelope lag coefficient [-]
 
     @classmethod
     def from_design(cls, design: ControllerDesign, gear_ratio: float, omega_max: float) -> "ReferenceCoeffs":
@@ -114,10 +131,12 @@ class ReferenceCoeffs:
         return cls(mode=compensator_code(design.compensator), ki_ts=design.Ts / design.Ti,
                    x_max=omega_max / gain, delta=design.delta,
                    a1=lag_coeff(design.T1, design.Ts), a2=lag_coeff(design.T2, design.Ts),
-                   gain=gain, w_max=omega_max)
+                   gain=gain, w_max=omega_max, vf=design.v_f, kf=design.delta / design.v_f,
+                   af=lag_coeff(design.T_f, design.Ts))
 
     def as_tuple(self) -> tuple:
-        return (self.mode, self.ki_ts, self.x_max, self.delta, self.a1, self.a2, self.gain, self.w_max)
+        return (self.mode, self.ki_ts, self.x_max, self.delta, self.a1, self.a2, self.gain, self.w_max,
+                self.vf, self.kf, self.af)
 
 
 class ReferenceController:

@@ -1,6 +1,8 @@
 """``backlash-hil equiv``: the integer board against the float reference (open + closed loop)."""
 from __future__ import annotations
 
+from firmware_model.design import COMPENSATORS
+
 import json
 from pathlib import Path
 
@@ -16,7 +18,7 @@ def add_parser(sub) -> None:
                                    "of docs/fixed-point.md. Prints max/RMS error per signal in LSB and physical "
                                    "units, the worst case, the saturation counters and PASS/FAIL; exits 1 on fail.")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
-    p.add_argument("--compensator", choices=("none", "bias", "cross", "ideal"), help="override the BCD variant")
+    p.add_argument("--compensator", choices=COMPENSATORS, help="override the BCD variant")
     lv = p.add_mutually_exclusive_group()
     lv.add_argument("--quick", dest="level", action="store_const", const="quick",
                     help="short stimuli and a 2 s closed loop (a few seconds)")

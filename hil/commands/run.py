@@ -1,6 +1,8 @@
 """``backlash-hil run``: the harness (stream guidance, record, shadow, metrics, report; exit 0 pass / 1 fail)."""
 from __future__ import annotations
 
+from firmware_model.design import COMPENSATORS
+
 import sys
 
 from hil.params import Params
@@ -11,7 +13,7 @@ from hil.wire.transport import add_bus_arguments, bus_from_args
 def add_scenario_arguments(p) -> None:
     g = p.add_argument_group("scenario")
     g.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
-    g.add_argument("--compensator", choices=("none", "bias", "cross", "ideal"), help="BCD variant")
+    g.add_argument("--compensator", choices=COMPENSATORS, help="BCD variant")
     g.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
     g.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
     g.add_argument("--backlash-deg", type=float, help="total backlash [deg]")

@@ -1,6 +1,8 @@
 """``backlash-hil simulate``: one scenario from flags or a TOML file; traces and metrics."""
 from __future__ import annotations
 
+from firmware_model.design import COMPENSATORS
+
 import json
 from pathlib import Path
 
@@ -18,11 +20,13 @@ def add_parser(sub) -> None:
                                    "the metrics (JSON). Flags override the parameter file, which overrides the "
                                    "defaults (see `backlash-hil simulate --dump-params`).")
     p.add_argument("--params", metavar="TOML", help="parameter file (sections plant, controller, interface, guidance, sim)")
-    p.add_argument("--compensator", choices=("none", "bias", "cross", "ideal"), help="BCD variant")
+    p.add_argument("--compensator", choices=COMPENSATORS, help="BCD variant")
     p.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
     p.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
     p.add_argument("--T1", type=float, help="cross scheme: T1 [s]")
     p.add_argument("--T2", type=float, help="cross scheme: T2 [s]")
+    p.add_argument("--v-f-deg", type=float, help="fade, envfade: fade width v_f [deg]")
+    p.add_argument("--T-f", type=float, help="envfade: envelope lag time constant T_f [s]")
     p.add_argument("--backlash-deg", type=float, help="total backlash [deg]")
     p.add_argument("--amplitude-deg", type=float, help="guidance amplitude A [deg]")
     p.add_argument("--omega", type=float, help="guidance frequency w [rad/s]")
@@ -38,7 +42,8 @@ def params_from_args(args) -> Params:
     p = Params.load(args.params) if args.params else Params()
     ctrl = {k: v for k, v in (("compensator", args.compensator), ("delta_deg", args.delta_deg),
                               ("T1", args.T if args.T is not None else args.T1),
-                              ("T2", args.T if args.T is not None else args.T2)) if v is not None}
+                              ("T2", args.T if args.T is not None else args.T2),
+                              ("v_f_deg", args.v_f_deg), ("T_f", args.T_f)) if v is not None}
     plant = {"backlash_deg": args.backlash_deg} if args.backlash_deg is not None else {}
     guid = {k: v for k, v in (("amplitude_deg", args.amplitude_deg), ("omega_rad_s", args.omega),
                               ("periods", args.periods)) if v is not None}

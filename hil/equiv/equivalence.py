@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware_model.board_q import COUNTERS, BoardCoeffs, CompileReport, board_init, board_step, compile_board
-from firmware_model.design import COMP_BIAS, COMP_CROSS
+from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
 from firmware_model.reference import ReferenceController
 
 from hil.params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params
@@ -105,6 +105,9 @@ def tolerance_spec(coeffs: BoardCoeffs, report: CompileReport, n_steps: int, c_m
         elif coeffs.mode == COMP_BIAS:
             e_th = e_v + abs(report["delta"].abs_error)
             terms.update({"e_v": e_v, "delta_error": abs(report["delta"].abs_error)})
+        elif coeffs.mode in (COMP_FADE, COMP_ENVFADE):
+            e_th, t_f = _fade_error(coeffs, report, e_v, V, q)
+            terms.update(t_f)
         else:
             e_th = e_v
             terms["e_v"] = e_v
@@ -115,6 +118,33 @@ def tolerance_spec(coeffs: BoardCoeffs, report: CompileReport, n_steps: int, c_m
                       "float_eval_w": eps_w})
         spec[ch] = Tolerance(ch, "words", abs_tol, dG / G, terms)
     return spec
+
+
+def _fade_error(coeffs: BoardCoeffs, report: CompileReport, e_v: float, V: float, q: float) -> tuple[float, dict]:
+    """Bound on |th_fix - th_ref| [counts] for fade / envfade (docs/fixed-point.md, fade bias).
+
+    b = k_f (v_f - min(a, v_f)) is k_f-Lipschitz in a (a = |v|, or its envelope) and in v_f, and
+    k_f (v_f - min) <= k_f v_f: e_b = k_f (e_a + dv_f) + dk_f v_f + q/2 (rounding) + float evaluation.
+    e_a = e_v for fade; for envfade the lag bound of the cross scheme with input range R = 2 V.
+    """
+    kf = report["k_f"].realised
+    dkf = abs(report["k_f"].abs_error)
+    vf = report["v_f"].requested
+    dvf = abs(report["v_f"].abs_error)
+    terms = {"e_v": e_v}
+    e_a = e_v
+    if coeffs.mode == COMP_ENVFADE:
+        a = report["a_f"].requested
+        aq = report["a_f"].realised
+        da = abs(report["a_f"].abs_error)
+        R = 2.0 * V
+        e_a = e_v + da * R / a + (aq / a + 1.0) * 0.5 * q + 4 * U * R / a
+        terms.update({"envelope: a_error*R/a": da * R / a, "envelope: rounding (a'/a+1) q/2": (aq / a + 1.0) * 0.5 * q,
+                      "envelope: float_eval": 4 * U * R / a})
+    e_b = kf * (e_a + dvf) + dkf * vf + 0.5 * q + 4 * U * (kf * vf + V)
+    terms.update({"fade: k_f*(e_a+dv_f)": kf * (e_a + dvf), "fade: k_f_error*v_f": dkf * vf,
+                  "fade: rounding q/2": 0.5 * q, "fade: float_eval": 4 * U * (kf * vf + V)})
+    return e_v + e_b, terms
 
 
 # ====================================================================== stimuli (open loop)
@@ -322,7 +352,7 @@ def _ref_batch_kernel():
     step = njit(cache=True)(reference.controller_step)
 
     @njit(cache=True)
-    def run(c, l_unw, lsb, wl, mode, ki_ts, x_max, delta, a1, a2, gain, w_max, w1, w2):
+    def run(c, l_unw, lsb, wl, mode, ki_ts, x_max, delta, a1, a2, gain, w_max, vf, kf, af, w1, w2):
         n, B = c.shape
         for j in range(B):
             x = 0.0
@@ -330,7 +360,7 @@ def _ref_batch_kernel():
             y2 = 0.0
             for i in range(n):
                 f1, f2, x, y1, y2, th, v = step(c[i, j] * lsb, l_unw[i, j] * lsb, x, y1, y2, mode, ki_ts,
-                                                x_max, delta, a1, a2, gain, w_max)
+                                                x_max, delta, a1, a2, gain, w_max, vf, kf, af)
                 w1[i, j] = f1 / wl
                 w2[i, j] = f2 / wl
     return run
@@ -431,15 +461,8 @@ def closed_loop(params: Params, n_steps: int | None = None) -> dict:
     c_max = int(np.abs(words[:, 0]).max())
     spec = tolerance_spec(coeffs, report, n, c_max)
     # (a) shadow: the float reference on the fixed-point loop's own encoder counts
-    sh = reference_for(params)
-    bits = coeffs.bits
-    h, m = 1 << (bits - 1), (1 << bits) - 1
-    shadow = np.empty((n, 2))
-    for k in range(n):
-        cc, cl = int(words[k, 0]), int(words[k, 1])
-        th = ((cc - cl + h) & m) - h
-        shadow[k] = sh.step(cc * lsb, (cc - th) * lsb)
-    shadow /= wl
+    from hil.equiv.replay import replay
+    shadow = replay(params, words[:, 0], words[:, 1], integer=False, coeffs=coeffs).reference / wl
     res = _new_results(spec, params, ("w1", "w2"))
     t = tr_fix.t
     inputs = {"phi_c_counts": words[:, 0], "phi_l_counts": words[:, 1]}

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_model.board_q import BoardCoeffs
-from firmware_model.design import COMP_BIAS, COMP_CROSS
+from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
 from firmware_model.fixedpoint import INT16_MAX, INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN
 
 WIDTH = {"q31": (INT32_MIN, INT32_MAX), "q63": (INT64_MIN, INT64_MAX), "int16": (-INT16_MAX - 1, INT16_MAX)}
@@ -96,6 +96,8 @@ def analyse(k: BoardCoeffs, phi_c=(INT32_MIN, INT32_MAX), phi_l=(INT32_MIN, INT3
     elif k.mode == COMP_BIAS:
         th1 = row("th1 = v + delta", (v[0] + k.delta_q, v[1] + k.delta_q), "q31", "add_q31 saturates, counter th1")
         th2 = row("th2 = v - delta", (v[0] - k.delta_q, v[1] - k.delta_q), "q31", "sub_q31 saturates, counter th2")
+    elif k.mode in (COMP_FADE, COMP_ENVFADE):
+        th1, th2 = _fade_rows(k, v, row)
     else:
         th1 = th2 = v
     for i, th in ((1, th1), (2, th2)):
@@ -105,6 +107,27 @@ def analyse(k: BoardCoeffs, phi_c=(INT32_MIN, INT32_MAX), phi_l=(INT32_MIN, INT3
                 f"clip to +-{k.word_max}, counter w{i}")
         row(f"w{i} = clip(u{i})", (max(u[0], -k.word_max), min(u[1], k.word_max)), "int16")
     return rows
+
+
+def _fade_rows(k: BoardCoeffs, v, row):
+    """fade / envfade: a = |v| (abs_q31), envelope lag (envfade), b = rnd(kf (vf - min(a, vf)) >> SF), th = v +- b."""
+    a = row("a = |v|", (0 if v[0] <= 0 <= v[1] else min(abs(v[0]), abs(v[1])), max(abs(v[0]), abs(v[1]))),
+            "q31", "abs_q31 saturates |-2^31| to 2^31-1 (v already counted)")
+    a = (a[0], min(a[1], INT32_MAX))
+    if k.mode == COMP_ENVFADE:
+        s = k.af_shift
+        y = row("y1 = envelope (state, lemma)", (0, a[1]), "q31")
+        e = row("e1 = a - y1", (a[0] - y[1], a[1] - y[0]), "q31", "sub_q31 saturates, counter e1")
+        acc = row("acc1 (state)", ((y[0] << s) - (1 << (s - 1)), (y[1] << s) + (1 << (s - 1))), "q63")
+        inc = row("af_q * e1", _mul((k.af_q, k.af_q), e), "q63")
+        row("acc1 + af_q * e1", (acc[0] + inc[0], acc[1] + inc[1]), "q63", "mac_q63 saturates, counter acc1")
+        a = y
+    m = row("vf - min(a, vf)", (k.vf_q - min(a[1], k.vf_q), k.vf_q - min(a[0], k.vf_q)), "q31")
+    p = row("kf_q * (vf - min(a, vf))", _mul((k.kf_q, k.kf_q), m), "q63")
+    b = row("b = rnd(... >> SF)", (_rnd(p[0], k.kf_shift), _rnd(p[1], k.kf_shift)), "q31")
+    th1 = row("th1 = v + b", (v[0] + b[0], v[1] + b[1]), "q31", "add_q31 saturates, counter th1")
+    th2 = row("th2 = v - b", (v[0] - b[1], v[1] - b[0]), "q31", "add_q31 saturates, counter th2")
+    return th1, th2
 
 
 def summary(rows: list[Row]) -> dict:

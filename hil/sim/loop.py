@@ -31,12 +31,12 @@ from concurrent.futures import ThreadPoolExecutor
 from numba import njit
 
 from firmware_model import reference
-from firmware_model.reference import ReferenceCoeffs, ReferenceController
 from virtual_plant import encoders
 from virtual_plant import model as m
 from virtual_plant.plant import Plant
 
 from hil.params import Params
+from hil.sim.reference import reference_coeffs, reference_controller
 
 #: Trace columns recorded per sample (in this order in the compiled kernel).
 SIGNALS = ("phi_c", "phi_load", "w_load", "w_m1", "w_m2", "i1", "i2", "u1", "u2",
@@ -141,7 +141,7 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
             cl = _absolute_counts(x[m.X_THL], bits)
             w1, w2, xi, y1, y2, th, v = _controller_step(
                 cc[k] * lsb, cl * lsb, xi, y1, y2, mode, C[b, 1], C[b, 2], C[b, 3],
-                C[b, 4], C[b, 5], C[b, 6], C[b, 7])
+                C[b, 4], C[b, 5], C[b, 6], C[b, 7], C[b, 8], C[b, 9], C[b, 10])
             m.outputs(x, w1, w2, p, o)
             r = out[b, k]
             r[0] = cc[k] * lsb             # columns in the order of SIGNALS
@@ -213,9 +213,7 @@ def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
     for g0 in range(0, len(scenarios), group):
         chunk = scenarios[g0:g0 + group]
         P = np.stack([m.pack_params(effective_plant(s)) for s in chunk])
-        C = np.stack([np.array(ReferenceCoeffs.from_design(s.controller, s.plant.gear_ratio,
-                                                           s.plant.omega_rated).as_tuple(), dtype=float)
-                      for s in chunk])
+        C = np.stack([np.array(reference_coeffs(s).as_tuple(), dtype=float) for s in chunk])
         X0 = np.stack([m.initial_state(P[j]) for j in range(len(chunk))])
         out = np.empty((len(chunk), n, len(SIGNALS)))
         xend = np.empty_like(X0)
@@ -237,8 +235,11 @@ def simulate(params: Params, n_steps: int | None = None) -> Trace:
 
 
 def reference_board(params: Params) -> Callable[[int, int], tuple[float, float]]:
-    """The float reference as a ``board_step(c_c, c_L) -> (w1, w2)`` callable (counts in, rad/s out)."""
-    ctrl = ReferenceController(params.controller, params.plant.gear_ratio, params.plant.omega_rated)
+    """The float reference as a ``board_step(c_c, c_L) -> (w1, w2)`` callable (counts in, rad/s out).
+
+    Speed limit and integrator clamp: :func:`hil.sim.reference.speed_limit` (the board's word limit).
+    """
+    ctrl = reference_controller(params)
     lsb = params.interface.load_lsb_rad
 
     def board_step(cc: int, cl: int) -> tuple[float, float]:
