@@ -147,7 +147,12 @@ def open_port(url: str, baudrate: int, timeout: float = POLL_S, write_timeout: f
     if url.startswith("socket://"):
         from hil.wire.transport import check_loopback_url
         check_loopback_url(url)
-    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout)
+    port = serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout)
+    sock = getattr(port, "_socket", None)
+    if sock is not None:              # pyserial does not: without it every small write waits for an ACK (Nagle)
+        import socket
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return port
 
 
 def _reader(port):
@@ -309,6 +314,8 @@ class SerialBus(can.BusABC):
         self.connected = False
         self.on_hello = None                   # callback(frame) when the peer (re)starts
         self.on_frame = None                   # callback(frame, t) for every valid frame (bridge latency)
+        self.diag_pages: dict[int, bytes] = {}  # firmware DIAG frames (link-local): page -> fields
+        self.diag_frames = 0
         super().__init__(channel=self.url, **kwargs)
         if port is not None:
             self._attach(port)
@@ -454,6 +461,10 @@ class SerialBus(can.BusABC):
                 log.info("serial %s: peer (re)started (HELLO, seq %d)", self.url, f.seq)
                 if self.on_hello is not None:
                     self.on_hello(f)
+                continue
+            if f.type == sl.MessageType.DIAG and self.role == ROLE_HOST and f.payload:
+                self.diag_pages[f.payload[0]] = bytes(f.payload[1:])    # the PIL firmware's figures
+                self.diag_frames += 1
                 continue
             e = self.link.by_type.get(f.type)
             if e is None or e.direction != self._rx_dir:

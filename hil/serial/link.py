@@ -165,6 +165,7 @@ class MessageType(enum.IntEnum):
     COMMAND = 0x11          # BOARD_COMMAND: speed words (the board's output)
     STATUS = 0x12           # BOARD_STATUS: mode, state, counters
     HEARTBEAT = 0x13        # BOARD_HEARTBEAT
+    DIAG = 0x7E             # link-local, board -> host: firmware diagnostics (docs/pil.md; layout in target_diag.h)
     HELLO = 0x7F            # link-local: "(re)started"; payload = LINK_VERSION, role; re-bases seq tracking
 
 

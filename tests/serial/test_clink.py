@@ -123,14 +123,23 @@ def test_fuzz_c_link_one_million_frames():
     _fuzz(1_000_000, seed=22, differential=True)
 
 
-@pytest.mark.skipif(SANITIZE, reason="this is the sanitized run itself")
-def test_everything_again_under_the_sanitizers(pytestconfig):
+def _again_sanitized(marks: str) -> None:
     """This file once more in a child pytest with ASan + UBSan preloaded and the sanitizer build."""
     from firmware_model.c_build import run_sanitized
     here = str(Path(__file__).resolve())
-    marks = pytestconfig.getoption("markexpr") or "not slow"
     r = run_sanitized([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", marks,
                        here], env={"BACKLASH_CLINK_SANITIZE": "1"}, cwd=str(Path(here).parents[2]), timeout=1200)
     tail = (r.stdout + r.stderr)[-4000:]
     assert r.returncode == 0, tail
     assert "passed" in r.stdout and "AddressSanitizer" not in r.stderr and "runtime error" not in r.stderr, tail
+
+
+@pytest.mark.skipif(SANITIZE, reason="this is the sanitized run itself")
+def test_everything_again_under_the_sanitizers():
+    _again_sanitized("not slow")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(SANITIZE, reason="this is the sanitized run itself")
+def test_one_million_frames_again_under_the_sanitizers():
+    _again_sanitized("slow")

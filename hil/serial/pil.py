@@ -1,0 +1,183 @@
+"""Processor in the loop: the C board as firmware on an emulated Cortex-M4, on the bench.
+
+``plant node ── CAN (virtual) ── bridge ══ TCP 127.0.0.1 (QEMU UART0) ══ firmware on mps2-an386``
+with the harness on the same CAN bus.  :func:`run_pil` builds the image if it is stale
+(:func:`hil.serial.firmware.build_image`), boots QEMU (:class:`hil.serial.qemu.QemuBoard`),
+starts the bridge and the plant as threads, runs the harness (the same :class:`Host` and
+:func:`analyze` as every other bench run) and adds what only a target can tell: the firmware's
+instructions per step and its link counters (the DIAG frames), the bytes per cycle on the
+UART both ways, the boot time to the first HELLO and QEMU's exit.  See docs/pil.md.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..params import Params
+
+#: -icount shift for exact instruction counts (docs/pil.md); realtime runs go without icount
+ICOUNT_SHIFT = 10
+
+
+@dataclass
+class PilResult:
+    bench: object               # hil.bench.harness.BenchResult
+    bridge: dict
+    target: dict
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.bench.passed) and self.target.get("board_lost") is None
+
+
+def target_figures(diag: dict, icount: bool) -> dict:
+    """The firmware's DIAG fields, grouped: instructions per step, per cycle, link, node."""
+    if not diag:
+        return {}
+    edges = [f"{64 * i}-{64 * i + 63}" for i in range(7)] + ["448+"]
+    unit = "instructions" if icount else "host-time ticks/25.6 (no -icount: not instructions)"
+    return {"unit": unit,
+            "step": {"measured": diag.get("steps_measured"), "min": diag.get("step_insn_min"),
+                     "max": diag.get("step_insn_max"), "last": diag.get("step_insn_last"),
+                     "histogram": dict(zip(edges, (diag.get(f"step_hist{i}", 0) for i in range(8))))},
+            "cycle": {"max": diag.get("cycle_insn_max"), "last": diag.get("cycle_insn_last")},
+            "link": {k[5:]: v for k, v in diag.items() if k.startswith("link_")} |
+                    {"uart_overruns": diag.get("uart_overruns")},
+            "node": {k: v for k, v in diag.items() if k.startswith(("rx_", "wd_", "node_"))},
+            "coeffs_status": diag.get("coeffs_status")}
+
+
+def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep", n_cycles: int | None = None,
+            lead: int = 4, record: bool = True, report: bool = True, stop_event: threading.Event | None = None,
+            max_miss_rate: float = 1e-3, icount: bool | None = None, silence_s: float = 0.05,
+            cmd_timeout: float = 1.0, during=None, progress=None) -> PilResult:
+    """One PIL run (see the module docstring); ``during(qemu, bridge)`` runs in a thread alongside
+    (fault tests: kill QEMU).  ``icount`` defaults to True in lockstep, False in realtime."""
+    import can
+
+    from ..bench.harness import BenchResult, Host, analyze
+    from ..bench.plant_node import PlantNode
+    from ..wire.recorder import Recorder
+    from . import firmware as fw
+    from .bridge import Bridge, SerialBus
+    from .qemu import QemuBoard
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    icount = (clock == "lockstep") if icount is None else icount
+    t0 = time.perf_counter()
+    img = fw.build_image(params, sync=(clock == "lockstep"))
+    t_build = time.perf_counter() - t0
+    qemu = QemuBoard(img.elf, icount_shift=ICOUNT_SHIFT if icount else None, log=out_dir / "qemu.log").start()
+    channel = f"backlash-hil-pil-{os.getpid()}-{time.monotonic_ns()}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]     # plant, host, bridge
+    recorder = Recorder(out_dir / "bus") if record else None
+    node_stop = threading.Event()
+    link = bridge = None
+    t_hello: list[float] = []
+    lost: list[str] = []
+    errors: list[BaseException] = []
+    old_si = sys.getswitchinterval()
+    try:
+        qemu.wait_listening()
+        link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False)
+        bridge = Bridge(buses[2], link, silence_s=silence_s)
+        on_hello = link.on_hello
+
+        def _hello(f):
+            t_hello.append(time.perf_counter())
+            on_hello(f)
+        link.on_hello = _hello
+        plant = PlantNode(buses[0], params, clock, runs=1, stop_event=node_stop, spin_s=0.0,
+                          cmd_timeout=cmd_timeout)
+
+        def _serve():
+            try:
+                plant.serve()
+            except BaseException as e:      # surfaced below, never swallowed
+                errors.append(e)
+        threads = [threading.Thread(target=_serve, name="PlantNode", daemon=True)]
+        if during is not None:
+            threads.append(threading.Thread(target=during, args=(qemu, bridge), name="during", daemon=True))
+        sys.setswitchinterval(5e-4)
+        bridge.start()
+        for t in threads:
+            t.start()
+        host = Host(buses[1], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop_event, clock=clock,
+                    progress=progress)
+        t_run = time.perf_counter()
+        rec = host.run()
+        t_run = time.perf_counter() - t_run
+        n_diag = link.diag_frames
+        t_end = time.monotonic() + 1.5          # the firmware sends its figures after the final burst
+        while link.diag_frames < n_diag + 3 and time.monotonic() < t_end and qemu.alive():
+            time.sleep(0.01)
+        if not qemu.alive():
+            lost.append(f"QEMU exited with {qemu.proc.returncode} during the run")
+    finally:
+        node_stop.set()
+        sys.setswitchinterval(old_si)
+        if bridge is not None:
+            bridge.stop()
+        if link is not None:
+            link.shutdown()
+        rc = qemu.stop()
+        for b in buses:
+            b.shutdown()
+        if recorder is not None:
+            recorder.stop()
+    if errors:
+        raise errors[0]
+    res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
+    bre = bridge.report()
+    diag = fw.decode_diag(link.diag_pages)
+    lk = bre["link"]
+    n_done = max(1, len(rec.fb))
+    target = {
+        "image": str(img.elf), "build_s": t_build, "sizes": fw.image_sizes(img.elf), "icount_shift":
+        ICOUNT_SHIFT if icount else None, "qemu_exit": rc,
+        "board_lost": lost[0] if lost else None,
+        "boot_to_hello_s": (t_hello[0] - qemu.t_spawn) if t_hello else None,
+        "run_s": t_run, "cycles_per_s": len(rec.fb) / t_run if t_run > 0 else None,
+        "bytes_per_cycle": {"down": lk["tx_bytes"] / n_done, "up": lk["rx_bytes"] / n_done},
+        "firmware": target_figures(diag, icount), "diag_raw": diag,
+    }
+    res["pil"] = {"target": target, "bridge": {k: v for k, v in bre.items() if k != "link"}, "link_host": lk}
+    if lost:
+        res["pass"] = False
+        res["checks"].append({"name": "board alive (QEMU)", "ok": False, "detail": lost[0]})
+    files = dict(recorder.paths) if recorder is not None else {}
+    if report:
+        from ..bench.report import write_report
+        files.update(write_report(res, out_dir))
+    return PilResult(BenchResult(res, rec, {k: str(v) for k, v in files.items()}), bre, target)
+
+
+def format_target(t: dict) -> str:
+    """A few lines for the terminal: the figures only a target gives."""
+    fwf = t.get("firmware") or {}
+    st = fwf.get("step", {})
+    lines = [f"pil: image {Path(t['image']).name} text {t['sizes']['text']} B, bss {t['sizes']['bss']} B; "
+             f"boot to first HELLO {_ms(t.get('boot_to_hello_s'))}; QEMU exit {t.get('qemu_exit')}",
+             f"pil: {t.get('cycles_per_s') or 0:.0f} cycles/s; UART bytes per cycle down "
+             f"{t['bytes_per_cycle']['down']:.1f}, up {t['bytes_per_cycle']['up']:.1f}"]
+    if st:
+        lines.append(f"pil: board_step on target ({fwf.get('unit')}): min {st.get('min')} max {st.get('max')} "
+                     f"over {st.get('measured')} steps; whole cycle max {fwf.get('cycle', {}).get('max')}")
+        lk = fwf.get("link", {})
+        lines.append(f"pil: firmware link rx {lk.get('frames')} frames, {lk.get('crc_errors')} CRC errors, "
+                     f"{lk.get('framing_errors')} framing errors, {lk.get('replays')} replays, "
+                     f"{lk.get('frames_lost')} lost by seq, {lk.get('uart_overruns')} UART overruns")
+    else:
+        lines.append("pil: no DIAG frames received from the firmware")
+    if t.get("board_lost"):
+        lines.append(f"pil: BOARD LOST: {t['board_lost']}")
+    return "\n".join(lines)
+
+
+def _ms(s) -> str:
+    return "n/a" if s is None else f"{s * 1e3:.0f} ms"
