@@ -15,7 +15,7 @@ COMMANDS = [
     "hil.commands.simulate",
     "hil.commands.paper",
     "hil.commands.equiv",
-    "hil.commands.vectors",
+    "hil.commands.vectors", "hil.commands.firmware",
     "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
     "hil.commands.bridge",
     "hil.commands.faults",

@@ -15,6 +15,8 @@ def add_parser(sub) -> None:
     p.add_argument("--check", metavar="FILE", help="replay FILE against the integer model; exit 1 on a mismatch")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--full", action="store_true", help="long stimuli (20000 steps each) instead of 1500")
+    p.add_argument("--impl", choices=("python", "c"), default="python",
+                   help="--check: replay on the Python integer model (default) or the native C board")
     p.set_defaults(func=run)
 
 
@@ -23,7 +25,8 @@ def run(args) -> int:
     if not args.out and not args.check:
         raise ValueError("give --out FILE (write) or --check FILE (replay)")
     if args.check:
-        bad = vx.replay(vx.read(args.check))
+        from firmware_model import impl
+        bad = vx.replay(vx.read(args.check), impl.get(args.impl).run_case)
         for line in bad:
             print(line)
         print(f"{args.check}: {'MISMATCH' if bad else 'all cases bit-exact'}")
