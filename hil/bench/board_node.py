@@ -40,6 +40,7 @@ import can
 
 from firmware_model.board_q import board_init, board_reset, board_step, compile_board
 from firmware_model.design import compensator_code
+from firmware_model import impl as board_impl
 
 from hil.wire import protocol as P
 from hil.params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params, Watchdog
@@ -64,7 +65,7 @@ class BoardNode:
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None,
-                 watchdog_periods: int | None = None, recover_periods: int | None = None):
+                 watchdog_periods: int | None = None, recover_periods: int | None = None, impl: str = "python"):
         if watchdog_periods is None:
             watchdog_periods = params.watchdog.board_periods
         if recover_periods is None:
@@ -86,7 +87,8 @@ class BoardNode:
         self.runs = runs
         self.coeffs, self.compile_report = compile_for(params)
         self.mode = compensator_code(params.controller.compensator)
-        self.st = board_init(self.coeffs)
+        self.board = board_impl.get(impl)            # python | c (firmware_model.impl)
+        self.st = self.board.board_init(self.coeffs)
         self.tx = P.Sender(self.proto, ["BOARD_COMMAND", "BOARD_STATUS", "BOARD_HEARTBEAT"])
         self.rx = P.Receiver(self.proto, ["PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT"])
         self.state = P.STATE_READY
@@ -240,7 +242,7 @@ class BoardNode:
             self.held = phi_c
         st = self.st
         s1, s2 = st.sat_w1, st.sat_w2
-        w1, w2 = board_step(st, self.coeffs, phi_c, load)
+        w1, w2 = self.board.board_step(st, self.coeffs, phi_c, load)
         flags = (P.CMD_FLAG_SP_HELD if held else 0) | (P.CMD_FLAG_SAT_W1 if st.sat_w1 != s1 else 0) | \
             (P.CMD_FLAG_SAT_W2 if st.sat_w2 != s2 else 0)
         self._send(self.proto.ID_COMMAND, self.tx.pack("BOARD_COMMAND", tag, w1, w2, flags))
@@ -254,7 +256,7 @@ class BoardNode:
         prev = self._host_state
         self._host_state = state
         if state == P.STATE_RUN and prev != P.STATE_RUN:
-            board_reset(self.st)
+            self.board.board_reset(self.st)
             self.held = 0
             self.missing_sp = self.late_sp = self.steps = 0
             self.last_tag = None

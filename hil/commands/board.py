@@ -25,6 +25,8 @@ def add_parser(sub) -> None:
     p.add_argument("--rt-priority", type=int, metavar="P",
                    help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
     p.add_argument("--idle-timeout", type=float, metavar="S", help="exit after S seconds without any frame")
+    p.add_argument("--impl", choices=("python", "c"), default="python",
+                   help="board implementation: the Python integer model (default) or the native C port")
     p.set_defaults(func=run)
 
 
@@ -41,7 +43,7 @@ def run(args) -> int:
         try:
             node = BoardNode(bus, params, sync=args.sync, sync_timeout=args.sync_timeout, stop_event=stop,
                              idle_timeout=args.idle_timeout, runs=args.runs,
-                             rt_priority=args.rt_priority)
+                             rt_priority=args.rt_priority, impl=args.impl)
             print(f"board: compensator {params.controller.compensator} on {describe_bus(bus)}"
                   f"{' (sync)' if args.sync else ''}", flush=True)
             node.serve()

@@ -17,7 +17,14 @@ def add_parser(sub) -> None:
                                    "to ./hil-demo (--out DIR to change); exit 0 on pass, 1 on fail.")
     add_scenario_arguments(p)
     p.add_argument("--out", default="hil-demo", metavar="DIR", help="output folder (default: ./hil-demo)")
+    p.add_argument("--impl", choices=("python", "c"), default="python",
+                   help="board implementation: the Python integer model (default) or the native C port")
     p.set_defaults(func=run)
+
+
+def _board_factory(impl: str):
+    from hil.bench.board_node import BoardNode
+    return lambda bus, params, **kw: BoardNode(bus, params, impl=impl, **kw)
 
 
 def run(args) -> int:
@@ -35,7 +42,7 @@ def run(args) -> int:
             res = harness.run_in_process(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                                          record=not args.no_record, stop_event=stop,
                                          max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
-                                         progress=progress)
+                                         progress=progress, board_factory=_board_factory(args.impl))
         except harness.BenchError as e:
             print(f"backlash-hil demo: {e}", file=sys.stderr)
             return 2
