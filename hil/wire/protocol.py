@@ -1,11 +1,11 @@
-"""The CAN protocol of the bench: one DBC file, E2E protection, a fast frame codec, bus load.
+"""The CAN protocol of the bench: one DBC file, E2E protection, a fast frame codec.
 
-The single source of the wire layout is ``hil/wire/backlash.dbc`` (loaded with
-cantools).  This module reads frame IDs, lengths, cycle times and the E2E
-DataID lists from it; the hot path packs and unpacks with precompiled
-:class:`struct.Struct` formats whose identity with cantools' encoding of the
-DBC is proven by ``tests/test_protocol.py`` (every message, every page,
-random raw values).
+The single source of the wire is ``hil/wire/backlash.dbc`` (loaded with cantools).
+This module reads frame IDs, lengths, cycle times, the E2E DataID lists, the flag bits
+and the enumeration values from it, and builds the struct layouts of the hot path from
+its signals when it loads (:mod:`hil.wire.layout`); ``tests/wire/test_protocol.py``
+proves the result identical to cantools' encoding (every message, every page, random raw
+values).  Bus load: :mod:`hil.wire.busload` (re-exported here).
 
 Every frame follows AUTOSAR E2E profile 2 (as in :mod:`cantools.autosar`):
 
@@ -15,40 +15,52 @@ Every frame follows AUTOSAR E2E profile 2 (as in :mod:`cantools.autosar`):
     byte 1 [7:4]  a per-message nibble: cycle tag, multiplexer page or state
     bytes 2..     raw integers, little endian (the board is integer-only)
 
+Values travel as tuples of raw integers in the order of the page's fields
+(:meth:`Protocol.fields`); flag bits travel as one integer per flag word
+(``CMD_Flags``, ``PS_Faults``) with the masks ``CMD_FLAG_*`` / ``FAULT_*`` of this module.
+By name: :meth:`Protocol.named`, :meth:`Protocol.values_of`, :meth:`Sender.pack_named`.
+
 Receivers (:class:`Receiver`) check, in this order, and count and drop:
 unknown frame (ID not in the DBC, unknown multiplexer page, remote, error,
 extended-ID or FD frame), wrong DLC, bad CRC, stale counter (delta 0: the
 same frame again) and skipped counter (delta > 1: frames were lost or
 injected).  After a skip the receiver re-synchronises on the frame it
 dropped, so the stream resumes with the next frame (see docs/can-protocol.md).
+
+Named constants read from the DBC (module attributes, resolved on first use):
+``STATE_BOOT .. STATE_FAULT`` and ``STATE_NAMES`` (value table of the ``*_State`` signals),
+``CLOCK_LOCKSTEP``/``CLOCK_REALTIME`` (``PD_ClockMode``), the ``CMD_Flags`` masks
+``CMD_FLAG_SP_HELD``, ``CMD_FLAG_SAT_W1``, ``CMD_FLAG_SAT_W2``, ``CMD_FLAG_WATCHDOG`` and the
+``PS_Faults`` masks ``FAULT_ILIM1``, ``FAULT_ILIM2``, ``FAULT_ULIM1``, ``FAULT_ULIM2``,
+``FAULT_CLIPPED``, ``FAULT_CMD_HELD``, ``FAULT_AMP_OFF``.
 """
 from __future__ import annotations
 
 import functools
 import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Mapping
+
+from hil.wire import layout as _layout
+from hil.wire.busload import BusLoad, BusLoadRow, bus_load, frame_bits  # noqa: F401  (re-exported)
 
 DBC_PATH = Path(__file__).with_name("backlash.dbc")
 
-#: heartbeat / node states (``*_State`` signals)
-STATE_BOOT, STATE_READY, STATE_RUN, STATE_STOP, STATE_FAULT = 0, 1, 2, 3, 4
-STATE_NAMES = {0: "BOOT", 1: "READY", 2: "RUN", 3: "STOP", 4: "FAULT"}
-#: PD_ClockMode values
-CLOCK_LOCKSTEP, CLOCK_REALTIME = 0, 1
-
-#: CMD_Flags bits
-CMD_FLAG_SP_HELD = 0x01
-CMD_FLAG_SAT_W1 = 0x02
-CMD_FLAG_SAT_W2 = 0x04
-#: PS_Faults bits
-FAULT_ILIM1, FAULT_ILIM2, FAULT_ULIM1, FAULT_ULIM2 = 0x01, 0x02, 0x04, 0x08
-FAULT_CLIPPED, FAULT_CMD_HELD = 0x10, 0x20
-
 TAG_MOD = 16          # cycle tags and alive counters run modulo 16 (4-bit fields)
 COUNTER_SAT = 0xFFFF  # diagnostic counters saturate here on the wire
+
+
+def __getattr__(name: str):
+    """The DBC's named constants (``STATE_RUN``, ``CMD_FLAG_SP_HELD``, ...), cached as globals."""
+    if not name.startswith("__"):
+        consts = default_protocol().constants
+        if name in consts:
+            globals()[name] = consts[name]
+            return consts[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # ----------------------------------------------------------------------------------------------
 # CRC-8H2F (AUTOSAR), table driven
@@ -93,44 +105,52 @@ def e2e_p2_crc(body: bytes | bytearray | memoryview, data_id: int) -> int:
 # ----------------------------------------------------------------------------------------------
 # the DBC
 # ----------------------------------------------------------------------------------------------
+# ----------------------------------------------------------------------------------------------
+# the DBC
+# ----------------------------------------------------------------------------------------------
 @functools.lru_cache(maxsize=4)
 def load_database(path: str | None = None):
-    """Load the bench DBC with cantools (cached).  ``path`` defaults to the packaged file."""
+    """Load the bench DBC with cantools (cached).  ``path`` defaults to the packaged file.
+
+    Each message also gets cantools' AUTOSAR E2E properties (profile 2, its DataID list),
+    so ``cantools.autosar.check_profile2_crc(data, db.get_message_by_name(...))`` works.
+    """
     import cantools   # imported lazily: nodes that only use the codec do not pay for it
     p = Path(path) if path else DBC_PATH
     if not p.is_file():
         raise FileNotFoundError(f"DBC file not found: {p}")
-    return cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    _attach_e2e(db)
+    return db
 
 
-#: struct layouts of bytes 0..DLC-1 per message and multiplexer page.  Byte 0 is the CRC, byte 1 the
-#: counter | nibble << 4; the remaining fields are listed by DBC signal name so that the test can map
-#: them onto cantools' encoding.  ``None`` as page key: not multiplexed.
-_LAYOUTS: dict[str, dict[int | None, tuple[str, tuple[str, ...]]]] = {
-    "PLANT_FEEDBACK": {None: ("<BBI", ("FB_LoadPos",))},
-    "BOARD_COMMAND": {None: ("<BBhhB", ("CMD_W1", "CMD_W2", "CMD_Flags"))},
-    "HOST_SETPOINT": {None: ("<BBi", ("SP_PhiC",))},
-    "PLANT_STATUS": {0: ("<BBhhH", ("PS_I1", "PS_I2", "PS_Cycle")),
-                     1: ("<BBhhh", ("PS_U1", "PS_U2", "PS_WLoad")),
-                     2: ("<BBhhH", ("PS_TauG1", "PS_TauG2", "PS_Faults"))},
-    # two signed 24-bit fields: packed as (low 16, high 8) pairs, see _pack_motor / _unpack_motor
-    "PLANT_MOTOR": {None: ("<BBHBHB", ("PM_Pos1", "PM_Pos2"))},
-    "PLANT_DIAG": {0: ("<BBHHH", ("PD_BadDlc", "PD_BadCrc", "PD_Stale")),
-                   1: ("<BBHHH", ("PD_Skipped", "PD_UnknownId", "PD_LateCmd")),
-                   2: ("<BBHHBB", ("PD_MissingCmd", "PD_DeadlineMiss", "PD_ClockMode", "PD_State"))},
-    "BOARD_STATUS": {0: ("<BBBBHH", ("BS_Mode", "BS_State", "BS_SatW1", "BS_SatW2")),
-                     1: ("<BBHHH", ("BS_BadDlc", "BS_BadCrc", "BS_Stale")),
-                     2: ("<BBHHH", ("BS_Skipped", "BS_UnknownId", "BS_MissingSp")),
-                     3: ("<BBHHH", ("BS_LateSp", "BS_SatInt", "BS_Steps"))},
-    "HOST_HEARTBEAT": {None: ("<BBH", ("HH_Uptime",))},
-    "BOARD_HEARTBEAT": {None: ("<BBH", ("BH_Uptime",))},
-    "PLANT_HEARTBEAT": {None: ("<BBH", ("PH_Uptime",))},
-}
-#: name of the signal in the upper nibble of byte 1, per message
-_NIBBLE = {"PLANT_FEEDBACK": "FB_Tag", "BOARD_COMMAND": "CMD_Tag", "HOST_SETPOINT": "SP_Tag",
-           "PLANT_STATUS": "PS_Page", "PLANT_MOTOR": "PM_Tag", "PLANT_DIAG": "PD_Page",
-           "BOARD_STATUS": "BS_Page", "HOST_HEARTBEAT": "HH_State", "BOARD_HEARTBEAT": "BH_State",
-           "PLANT_HEARTBEAT": "PH_State"}
+def _data_ids(m) -> tuple[int, ...]:
+    attr = m.dbc.attributes.get("E2E_DataIDList") if m.dbc else None
+    if attr is None:
+        raise ValueError(f"DBC message {m.name} lacks the E2E_DataIDList attribute")
+    try:
+        ids = tuple(int(x, 0) for x in str(attr.value).split(","))
+    except ValueError:
+        ids = ()
+    if len(ids) != TAG_MOD or not all(0 <= i <= 255 for i in ids):
+        raise ValueError(f"DBC message {m.name}: E2E_DataIDList needs 16 byte values")
+    return ids
+
+
+def _attach_e2e(db) -> None:
+    """cantools' AUTOSAR E2E properties on every message that has an ``E2E_DataIDList``."""
+    from cantools.database.can.formats.arxml.end_to_end_properties import AutosarEnd2EndProperties
+    from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
+    for m in db.messages:
+        if m.dbc is None or "E2E_DataIDList" not in m.dbc.attributes or m.autosar is not None:
+            continue
+        e2e = AutosarEnd2EndProperties()
+        e2e.category = "Profile2"
+        e2e.data_ids = list(_data_ids(m))
+        e2e.payload_length = m.length
+        spec = AutosarMessageSpecifics()
+        spec._e2e = e2e
+        m.autosar = spec
 
 
 @dataclass(frozen=True)
@@ -145,9 +165,24 @@ class FrameSpec:
     pages: dict                         # page (or None) -> (struct.Struct, field names)
     multiplexed: bool
     senders: tuple[str, ...]
+    layouts: dict                       # page (or None) -> hil.wire.layout.PageLayout
+    wide: bool = False                  # some page has a 24-bit field (split into 16 + 8 bits)
 
     def struct_for(self, page: int | None) -> struct.Struct:
         return self.pages[page][0]
+
+
+def _spec(m) -> FrameSpec:
+    nibble, lays = _layout.page_layouts(m)
+    pages = {}
+    for page, lay in lays.items():
+        s = struct.Struct(lay.fmt)
+        if s.size != m.length:
+            raise ValueError(f"codec layout of {m.name} page {page} is {s.size} bytes, the DBC says {m.length}")
+        pages[page] = (s, lay.names)
+    return FrameSpec(name=m.name, frame_id=m.frame_id, dlc=m.length, cycle_ms=int(m.cycle_time or 0),
+                     data_ids=_data_ids(m), nibble=nibble, pages=pages, multiplexed=m.is_multiplexed(),
+                     senders=tuple(m.senders), layouts=lays, wide=any(lay.wide for lay in lays.values()))
 
 
 class Protocol:
@@ -156,41 +191,19 @@ class Protocol:
     def __init__(self, db=None):
         db = db if db is not None else load_database()
         self.db = db
-        self.specs: dict[str, FrameSpec] = {}
-        names_in_dbc = {m.name for m in db.messages}
-        if names_in_dbc != set(_LAYOUTS):
-            raise ValueError(f"DBC messages {sorted(names_in_dbc)} do not match the codec "
-                             f"layouts {sorted(_LAYOUTS)}")
-        for m in db.messages:
-            attr = m.dbc.attributes.get("E2E_DataIDList") if m.dbc else None
-            if attr is None:
-                raise ValueError(f"DBC message {m.name} lacks the E2E_DataIDList attribute")
-            ids = tuple(int(x, 0) for x in str(attr.value).split(","))
-            if len(ids) != TAG_MOD or not all(0 <= i <= 255 for i in ids):
-                raise ValueError(f"DBC message {m.name}: E2E_DataIDList needs 16 byte values")
-            pages = {}
-            for page, (fmt, fields_) in _LAYOUTS[m.name].items():
-                s = struct.Struct(fmt)
-                if s.size != m.length:
-                    raise ValueError(f"codec layout of {m.name} page {page} is {s.size} bytes, "
-                                     f"the DBC says {m.length}")
-                pages[page] = (s, fields_)
-            self.specs[m.name] = FrameSpec(
-                name=m.name, frame_id=m.frame_id, dlc=m.length, cycle_ms=int(m.cycle_time or 0),
-                data_ids=ids, nibble=_NIBBLE[m.name], pages=pages,
-                multiplexed=m.is_multiplexed(), senders=tuple(m.senders))
+        self.specs: dict[str, FrameSpec] = {m.name: _spec(m) for m in db.messages}
         self.by_id: dict[int, FrameSpec] = {s.frame_id: s for s in self.specs.values()}
+        self.constants: dict = _layout.constants(db)
+        self.constants["STATE_NAMES"] = {v: k[len("STATE_"):] for k, v in self.constants.items()
+                                         if k.startswith("STATE_")}
+        self._signals = {s.name: s for m in db.messages for s in m.signals}
         # frame IDs as attributes for the hot path
-        self.ID_FEEDBACK = self.specs["PLANT_FEEDBACK"].frame_id
-        self.ID_COMMAND = self.specs["BOARD_COMMAND"].frame_id
-        self.ID_SETPOINT = self.specs["HOST_SETPOINT"].frame_id
-        self.ID_STATUS = self.specs["PLANT_STATUS"].frame_id
-        self.ID_MOTOR = self.specs["PLANT_MOTOR"].frame_id
-        self.ID_DIAG = self.specs["PLANT_DIAG"].frame_id
-        self.ID_BOARD_STATUS = self.specs["BOARD_STATUS"].frame_id
-        self.ID_HOST_HB = self.specs["HOST_HEARTBEAT"].frame_id
-        self.ID_BOARD_HB = self.specs["BOARD_HEARTBEAT"].frame_id
-        self.ID_PLANT_HB = self.specs["PLANT_HEARTBEAT"].frame_id
+        ids = {"ID_FEEDBACK": "PLANT_FEEDBACK", "ID_COMMAND": "BOARD_COMMAND", "ID_SETPOINT": "HOST_SETPOINT",
+               "ID_STATUS": "PLANT_STATUS", "ID_MOTOR": "PLANT_MOTOR", "ID_DIAG": "PLANT_DIAG",
+               "ID_BOARD_STATUS": "BOARD_STATUS", "ID_HOST_HB": "HOST_HEARTBEAT",
+               "ID_BOARD_HB": "BOARD_HEARTBEAT", "ID_PLANT_HB": "PLANT_HEARTBEAT"}
+        for attr, name in ids.items():
+            setattr(self, attr, self.spec(name).frame_id)
 
     def spec(self, name: str) -> FrameSpec:
         try:
@@ -210,6 +223,55 @@ class Protocol:
             raise ValueError(f"message {name}: cycle time {c} ms is not a multiple of {b} ms")
         return c // b
 
+    # ---------------- signals by name ----------------
+    def fields(self, name: str, page: int | None = None) -> tuple[str, ...]:
+        """Field names of a page's values tuple, in order (flag bits as their WORD)."""
+        spec = self.spec(name)
+        try:
+            return spec.pages[page if spec.multiplexed else None][1]
+        except KeyError:
+            raise ValueError(f"message {name} has no page {page!r} (pages: {sorted(spec.pages)})") from None
+
+    def named(self, name: str, page: int | None, values: tuple, *, bits: bool = False) -> dict:
+        """Raw values of a page by field name; ``bits=True`` adds each flag bit by its signal name."""
+        out = dict(zip(self.fields(name, page), values))
+        if bits:
+            spec = self.specs[name]
+            for f in spec.layouts[page if spec.multiplexed else None].fields:
+                for sig, shift, n in f.bits:
+                    out[sig] = (out[f.name] >> shift) & ((1 << n) - 1)
+        return out
+
+    def values_of(self, name: str, page: int | None, mapping: Mapping[str, int]) -> tuple:
+        """The values tuple of a page from raw values by field name (other keys are ignored)."""
+        names = self.fields(name, page)
+        try:
+            return tuple(mapping[n] for n in names)
+        except KeyError as e:
+            raise ValueError(f"{name} page {page}: no value for field {e.args[0]}") from None
+
+    def physical(self, name: str, page: int | None, values: tuple) -> dict:
+        """Values of a page by field name in the DBC's physical units (flag words stay raw)."""
+        out = {}
+        for n, v in zip(self.fields(name, page), values):
+            s = self._signals.get(n)
+            out[n] = v * s.scale + s.offset if s is not None else v
+        return out
+
+    def scale(self, signal: str) -> float:
+        """DBC factor of a signal (physical = raw * scale + offset)."""
+        return self.signal(signal).scale
+
+    def raw_limits(self, signal: str) -> tuple[int, int]:
+        """Raw range of a signal: its field, narrowed by the DBC's physical [min|max]."""
+        return _layout.raw_limits(self.signal(signal))
+
+    def signal(self, signal: str):
+        try:
+            return self._signals[signal]
+        except KeyError:
+            raise ValueError(f"unknown DBC signal {signal!r}") from None
+
     # ---------------- raw codec ----------------
     def pack(self, name: str, counter: int, nibble: int, values: tuple, page: int | None = None) -> bytes:
         """Frame bytes of ``name`` with the given alive counter, nibble and raw field values.
@@ -220,8 +282,8 @@ class Protocol:
         if spec.multiplexed:
             page = nibble
         s = spec.pages[page][0]
-        if name == "PLANT_MOTOR":
-            values = _pack_motor(values)
+        if spec.wide:
+            values = _split_wide(values, spec.layouts[page])
         b1 = (counter & 0xF) | ((nibble & 0xF) << 4)
         body = s.pack(0, b1, *values)
         crc = e2e_p2_crc(memoryview(body)[1:], spec.data_ids[counter & 0xF])
@@ -232,10 +294,10 @@ class Protocol:
         spec = self.specs[name]
         b1 = data[1]
         nib = b1 >> 4
-        s = spec.pages[nib if spec.multiplexed else None][0]
-        vals = s.unpack(data)[2:]
-        if name == "PLANT_MOTOR":
-            vals = _unpack_motor(vals)
+        page = nib if spec.multiplexed else None
+        vals = spec.pages[page][0].unpack(data)[2:]
+        if spec.wide:
+            vals = _join_wide(vals, spec.layouts[page])
         return b1 & 0xF, nib, vals
 
     # ---------------- cantools reference (slow; tests, tools) ----------------
@@ -244,9 +306,11 @@ class Protocol:
         from cantools.autosar import apply_profile2_crc
         spec = self.specs[name]
         page = nibble if spec.multiplexed else None
-        fields_ = spec.pages[page][1]
         sig = {f"{name_prefix(spec)}_CRC": 0, f"{name_prefix(spec)}_Counter": counter, spec.nibble: nibble}
-        sig.update(zip(fields_, values))
+        sig.update(self.named(name, page, values, bits=True))
+        for f in spec.layouts[page].fields:
+            if f.bits:
+                del sig[f.name]
         msg = self.db.get_message_by_name(name)
         raw = msg.encode(sig, scaling=False, strict=True)
         return bytes(apply_profile2_crc(raw, spec.data_ids[counter]))
@@ -261,19 +325,28 @@ def name_prefix(spec: FrameSpec) -> str:
     return spec.nibble.split("_", 1)[0]
 
 
-def _pack_motor(values: tuple) -> tuple:
+def _split_wide(values: tuple, lay) -> tuple:
+    """24-bit fields as (low 16, high 8) pairs for the struct (two's complement if signed)."""
     out = []
-    for v in values:
-        u = v & 0xFFFFFF
-        out += [u & 0xFFFF, u >> 16]
+    for v, f in zip(values, lay.fields):
+        if f.wide:
+            u = v & 0xFFFFFF
+            out += (u & 0xFFFF, u >> 16)
+        else:
+            out.append(v)
     return tuple(out)
 
 
-def _unpack_motor(vals: tuple) -> tuple:
-    res = []
-    for lo, hi in zip(vals[0::2], vals[1::2]):
-        u = lo | (hi << 16)
-        res.append(u - 0x1000000 if u & 0x800000 else u)
+def _join_wide(vals: tuple, lay) -> tuple:
+    res, i = [], 0
+    for f in lay.fields:
+        if f.wide:
+            u = vals[i] | (vals[i + 1] << 16)
+            res.append(u - 0x1000000 if f.signed and u & 0x800000 else u)
+            i += 2
+        else:
+            res.append(vals[i])
+            i += 1
     return tuple(res)
 
 
@@ -310,6 +383,10 @@ class Sender:
         c = self.counters[name]
         self.counters[name] = (c + 1) & 0xF
         return self.proto.pack(name, c, nibble, values)
+
+    def pack_named(self, name: str, page: int, mapping: Mapping[str, int]) -> bytes:
+        """:meth:`pack` of a multiplexed page from raw values by field name (other keys ignored)."""
+        return self.pack(name, page, *self.proto.values_of(name, page, mapping))
 
 
 @dataclass
@@ -398,113 +475,11 @@ class Receiver:
         self._last[fid] = ctr
         self._last_t[fid] = now
         st.accepted += 1
-        s = spec.pages[nib if spec.multiplexed else None][0]
-        vals = s.unpack(data)[2:]
-        if fid == self.proto.ID_MOTOR:
-            vals = _unpack_motor(vals)
+        page = nib if spec.multiplexed else None
+        vals = spec.pages[page][0].unpack(data)[2:]
+        if spec.wide:
+            vals = _join_wide(vals, spec.layouts[page])
         return spec.name, nib, vals
-
-
-# ----------------------------------------------------------------------------------------------
-# bus load
-# ----------------------------------------------------------------------------------------------
-def frame_bits(dlc: int, extended: bool = False, stuffing: str = "worst") -> int:
-    """Bits a classic CAN data frame occupies on the bus, including the 3-bit intermission.
-
-    Standard (11-bit) frame: 47 + 8 n bits without stuffing; worst-case stuff bits
-    floor((34 + 8 n - 1) / 4) (Davis et al. 2007), i.e. 135 bits for n = 8.
-    Extended (29-bit) frame: 67 + 8 n, stuff bits floor((54 + 8 n - 1) / 4).
-    """
-    if not 0 <= dlc <= 8:
-        raise ValueError(f"classic CAN DLC must be 0..8, got {dlc!r}")
-    if stuffing not in ("worst", "none"):
-        raise ValueError(f"stuffing must be 'worst' or 'none', got {stuffing!r}")
-    base, stuffed = (67, 54) if extended else (47, 34)
-    bits = base + 8 * dlc
-    if stuffing == "worst":
-        bits += (stuffed + 8 * dlc - 1) // 4
-    return bits
-
-
-@dataclass
-class BusLoadRow:
-    name: str
-    frame_id: int
-    dlc: int
-    period_s: float
-    bits_worst: int
-    bits_nominal: int
-
-    @property
-    def rate_hz(self) -> float:
-        return 1.0 / self.period_s
-
-
-@dataclass
-class BusLoad:
-    bitrate: float
-    Ts: float
-    rows: list[BusLoadRow] = field(default_factory=list)
-
-    @property
-    def bits_per_s_worst(self) -> float:
-        return sum(r.bits_worst / r.period_s for r in self.rows)
-
-    @property
-    def bits_per_s_nominal(self) -> float:
-        return sum(r.bits_nominal / r.period_s for r in self.rows)
-
-    @property
-    def load_worst(self) -> float:
-        """Bus load with worst-case bit stuffing, fraction of the bitrate."""
-        return self.bits_per_s_worst / self.bitrate
-
-    @property
-    def load_nominal(self) -> float:
-        return self.bits_per_s_nominal / self.bitrate
-
-    def as_dict(self) -> dict:
-        return {"bitrate": self.bitrate, "Ts": self.Ts, "load_worst": self.load_worst,
-                "load_nominal": self.load_nominal,
-                "frames": [{"name": r.name, "id": r.frame_id, "dlc": r.dlc, "rate_hz": r.rate_hz,
-                            "bits_worst": r.bits_worst} for r in self.rows]}
-
-    def format(self) -> str:
-        lines = [f"CAN bus load at {self.bitrate / 1e6:g} Mbit/s, control cycle {self.Ts * 1e3:g} ms "
-                 f"(worst-case bit stuffing):",
-                 f"  {'frame':<16} {'id':>5} {'dlc':>3} {'rate/Hz':>8} {'bits':>5} {'load':>7}"]
-        for r in self.rows:
-            lines.append(f"  {r.name:<16} {r.frame_id:#5x} {r.dlc:>3} {r.rate_hz:>8.1f} {r.bits_worst:>5} "
-                         f"{100 * r.bits_worst / r.period_s / self.bitrate:>6.2f}%")
-        lines.append(f"  total {100 * self.load_worst:.1f} % worst case, {100 * self.load_nominal:.1f} % "
-                     f"without stuffing (limit 50 %)")
-        return "\n".join(lines)
-
-
-def bus_load(proto: Protocol | None = None, bitrate: float = 1_000_000.0, Ts: float = 1.0e-3,
-             status_every: int | None = None) -> BusLoad:
-    """Bus load of the bench's frame schedule.
-
-    Cyclic frames are sent every ``divider`` control cycles (DBC cycle time at
-    the 1 kHz base cycle), so their period scales with ``Ts`` [s]; heartbeats
-    (100 ms) are wall-clock periodic.  ``status_every`` overrides the
-    PLANT_STATUS divider (a plant node option).
-    """
-    proto = proto or default_protocol()
-    if bitrate <= 0 or Ts <= 0:
-        raise ValueError(f"bitrate and Ts must be > 0, got {bitrate!r}, {Ts!r}")
-    out = BusLoad(bitrate=float(bitrate), Ts=float(Ts))
-    for s in sorted(proto.specs.values(), key=lambda s: s.frame_id):
-        if "HEARTBEAT" in s.name:
-            period = s.cycle_ms * 1e-3
-        else:
-            div = proto.divider(s.name)
-            if s.name == "PLANT_STATUS" and status_every is not None:
-                div = int(status_every)
-            period = div * Ts
-        out.rows.append(BusLoadRow(s.name, s.frame_id, s.dlc, period,
-                                   frame_bits(s.dlc), frame_bits(s.dlc, stuffing="none")))
-    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -19,6 +19,16 @@ def _cases():
             yield name, page
 
 
+def _draw_field(data, msg, field):
+    """A raw value of one codec field: a signal in its DBC range, or a flag word from its bits."""
+    if not field.bits:
+        return data.draw(st.integers(*_signal_raw_range(msg, field.name)), label=field.name)
+    word = 0
+    for sig, shift, n in field.bits:
+        word |= data.draw(st.integers(*_signal_raw_range(msg, sig)), label=sig) << shift
+    return word
+
+
 def _signal_raw_range(msg, sig_name):
     """Raw values the DBC allows: the field width, narrowed by the signal's [min|max]."""
     import math
@@ -40,8 +50,8 @@ def _signal_raw_range(msg, sig_name):
 def test_struct_fast_path_is_identical_to_cantools(name, page, data):
     spec = PROTO.specs[name]
     msg = DB.get_message_by_name(name)
-    fields_ = spec.pages[page][1]
-    values = tuple(data.draw(st.integers(*_signal_raw_range(msg, f)), label=f) for f in fields_)
+    fields_ = spec.layouts[page].fields
+    values = tuple(_draw_field(data, msg, f) for f in fields_)
     counter = data.draw(st.integers(0, 15), label="counter")
     nibble = page if spec.multiplexed else data.draw(st.integers(0, 15), label="nibble")
     fast = PROTO.pack(name, counter, nibble, values)
@@ -51,7 +61,10 @@ def test_struct_fast_path_is_identical_to_cantools(name, page, data):
     assert PROTO.unpack(name, fast) == (counter, nibble, values)
     dec = msg.decode(fast, scaling=False, decode_choices=False)
     for f, v in zip(fields_, values):
-        assert dec[f] == v
+        if f.bits:                     # a flag word: each 1-bit signal as cantools decodes it
+            assert sum(dec[sig] << shift for sig, shift, _n in f.bits) == v
+        else:
+            assert dec[f.name] == v
     assert dec[spec.nibble] == nibble
     assert check_profile2_crc(fast, spec.data_ids[counter]) is True
 
@@ -69,8 +82,9 @@ def test_dbc_message_set_and_attributes():
         assert m.get_signal_by_name(spec.nibble).start == 12
         # every DBC signal is covered by some codec page (nothing on the wire the codec ignores)
         covered = {f"{P.name_prefix(spec)}_CRC", f"{P.name_prefix(spec)}_Counter", spec.nibble}
-        for _, f in spec.pages.values():
-            covered |= set(f)
+        for lay in spec.layouts.values():
+            for f in lay.fields:
+                covered |= {b[0] for b in f.bits} if f.bits else {f.name}
         assert covered == {s.name for s in m.signals}
     # data IDs unique across the whole bus
     all_ids = [i for s in PROTO.specs.values() for i in s.data_ids]
