@@ -42,3 +42,16 @@ def get(name: str = "python"):
         b.name = "c"
         return b
     raise ValueError(f"board implementation must be one of {IMPLS}, got {name!r}")
+
+
+def loop_board(name: str, coeffs, word_lsb: float):
+    """The board ``name`` as a closed-loop callable ``step(c_c, c_L) -> (w1, w2)`` [rad/s]
+    (``hil.sim.loop.run_loop``): integer words times ``word_lsb`` [rad/s per word]; ``step.state``."""
+    b = get(name)
+    st = b.board_init(coeffs)
+
+    def step(cc: int, cl: int) -> tuple[float, float]:
+        w1, w2 = b.board_step(st, coeffs, cc, cl)
+        return w1 * word_lsb, w2 * word_lsb
+    step.state = st
+    return step

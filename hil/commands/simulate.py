@@ -35,6 +35,8 @@ def add_parser(sub) -> None:
     p.add_argument("--format", choices=("csv", "npz"), default="npz", help="trace file format (default: npz)")
     p.add_argument("--decimate", type=int, default=1, metavar="K", help="write every K-th sample (default: 1)")
     p.add_argument("--dump-params", action="store_true", help="print the effective parameters as TOML and exit")
+    p.add_argument("--impl", choices=("python", "c"), help="run the integer board (Python model or native C port) "
+                   "in the closed loop (Python loop) instead of the compiled float reference")
     p.set_defaults(func=run)
 
 
@@ -52,6 +54,13 @@ def params_from_args(args) -> Params:
     return p.replace(controller=ctrl, plant=plant, guidance=guid)
 
 
+def _integer_loop(params: Params, impl: str):
+    from firmware_model.impl import loop_board
+    from hil.equiv.equivalence import compile_params
+    from hil.sim.loop import run_loop
+    return run_loop(params, loop_board(impl, compile_params(params)[0], params.speed_word_lsb))
+
+
 def run(args) -> int:
     params = params_from_args(args)
     if args.dump_params:
@@ -59,7 +68,7 @@ def run(args) -> int:
         return 0
     if args.decimate < 1:
         raise ValueError(f"--decimate must be >= 1, got {args.decimate}")
-    tr = simulate(params)
+    tr = simulate(params) if args.impl is None else _integer_loop(params, args.impl)
     met = mx.drive_metrics(tr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
