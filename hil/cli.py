@@ -13,11 +13,11 @@ import sys
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = [
     "hil.commands.simulate",
-    "hil.commands.paper",
+    "hil.commands.paper", "hil.commands.tune",
     "hil.commands.equiv",
     "hil.commands.vectors", "hil.commands.firmware",
     "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
-    "hil.commands.bridge",
+    "hil.commands.bridge", "hil.commands.pil",
     "hil.commands.faults",
 ]
 
