@@ -38,25 +38,19 @@ import time
 
 import can
 
-from firmware_model.board_q import board_init, board_reset, board_step, compile_board
+from firmware_model.board_q import board_init, board_reset, board_step
 from firmware_model.design import compensator_code
 from firmware_model import impl as board_impl
 
 from hil.wire import protocol as P
-from hil.params import SPEED_WORD_FULLSCALE, SPEED_WORD_MAX, Params, Watchdog
+from hil.equiv.boards import compile_params as compile_for   # the board's const block: one home, hil.equiv.boards
+from hil.params import Params, Watchdog
 
 #: default board watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
 WATCHDOG_PERIODS = Watchdog().board_periods
 RECOVER_PERIODS = Watchdog().board_recover
 #: CMD_Flags bit 3: the command is the watchdog's zero, not the controller's output
 CMD_FLAG_WATCHDOG = 0x08
-
-
-def compile_for(params: Params):
-    """The board's integer coefficients for these parameters (the firmware's const block)."""
-    return compile_board(params.controller, params.plant.gear_ratio, params.plant.omega_rated,
-                         params.interface.load_encoder_bits, speed_word_fullscale=SPEED_WORD_FULLSCALE,
-                         speed_word_max=SPEED_WORD_MAX)
 
 
 class BoardNode:

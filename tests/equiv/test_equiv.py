@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from hil.equiv import boards
 from hil.equiv import equivalence as equiv
 from hil.cli import main
 from hil.params import Params
@@ -85,7 +86,7 @@ def test_cli_json_and_exit_codes(tmp_path, monkeypatch, capsys):
     def broken(params):
         k, r = real(params)
         return dataclasses.replace(k, gain_q=k.gain_q + 2 ** 22), r
-    monkeypatch.setattr(equiv, "compile_params", broken)
+    monkeypatch.setattr(boards, "compile_params", broken)   # the one compile every part uses
     assert main(["equiv", "--quick", "--open-loop-only", "--json", str(out)]) == 1
     assert json.loads(out.read_text())["pass"] is False
 
@@ -104,6 +105,6 @@ def test_closed_loop_detects_a_broken_board(monkeypatch):
     def broken(params):
         k, r = real(params)
         return dataclasses.replace(k, gain_q=k.gain_q + k.gain_q // 1000), r      # gain 0.1 % high
-    monkeypatch.setattr(equiv, "compile_params", broken)
+    monkeypatch.setattr(boards, "compile_params", broken)   # the one compile every part uses
     res = equiv.closed_loop(Params(), 1500)
     assert not all(r.passed for r in res["signals"].values())
