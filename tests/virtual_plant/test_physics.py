@@ -1,4 +1,5 @@
 """Plant physics: motor steady states, energy balance, backlash gap, symmetry."""
+import dataclasses
 import math
 
 import numpy as np
@@ -6,6 +7,7 @@ import pytest
 
 from hil.sim import loop as sim
 from hil.params import Params
+from virtual_plant import encoders
 from virtual_plant import model as m
 from virtual_plant.params import PlantParams
 from virtual_plant.plant import Plant
@@ -55,12 +57,35 @@ def test_energy_balance_closes_within_one_percent(comp):
     assert e_sampled == pytest.approx(lhs, rel=0.01)
 
 
-def test_zero_backlash_makes_none_and_ideal_identical():
-    base = Params().replace(plant={"backlash_deg": 0.0})
-    a, b = sim.simulate_batch([base.replace(controller={"compensator": "none"}),
-                               base.replace(controller={"compensator": "ideal"})], n_steps=20_000)
-    for name in sim.SIGNALS:
-        np.testing.assert_array_equal(a.data[name], b.data[name])
+def test_ideal_equals_none_on_a_separately_built_zero_gap_plant():
+    """``ideal`` on the default (backlashed) drive is ``none`` on a plant built by hand with no gap.
+
+    The reference run is a Python loop over a :class:`Plant` made from a copy of the default plant
+    parameters with ``backlash_deg = 0`` (not through ``effective_plant``), driven by the ``none``
+    board; the ideal run is the compiled batch path.  And the gap matters: ``none`` on the default
+    plant differs, so a broken zeroing could not pass.
+    """
+    p = Params()
+    assert p.plant.backlash_deg > 0.0
+    n = 6000
+    ideal = sim.simulate(p.replace(controller={"compensator": "ideal"}), n_steps=n)
+    p_none = p.replace(controller={"compensator": "none"})
+    board = sim.reference_board(p_none)
+    plant = Plant(dataclasses.replace(p.plant, backlash_deg=0.0), p.controller.Ts, p.sim.substeps)
+    bits = p.interface.load_encoder_bits
+    cc = sim.guidance_counts(sim.guidance_angles(p, n), bits)
+    s = plant.sample()
+    phi_load, tau_g1 = np.empty(n), np.empty(n)
+    for k in range(n):
+        w1, w2 = board(int(cc[k]), encoders.absolute_counts(s.phi_load, bits))
+        plant.hold(w1, w2)
+        s = plant.sample()
+        phi_load[k], tau_g1[k] = s.phi_load, s.tau_g1
+        s = plant.step(w1, w2)
+    np.testing.assert_array_equal(ideal.phi_load, phi_load)
+    np.testing.assert_array_equal(ideal.tau_g1, tau_g1)
+    backlashed = sim.simulate(p_none, n_steps=n)
+    assert np.max(np.abs(backlashed.phi_load - phi_load)) > 10 * p.interface.load_lsb_rad
 
 
 def test_gear_inside_its_gap_transmits_no_torque():
@@ -141,11 +166,20 @@ def test_batch_and_python_loop_agree_bit_for_bit():
         np.testing.assert_array_equal(a.data[name], b.data[name])
 
 
-def test_deterministic():
-    p = Params()
-    a = sim.simulate(p, n_steps=3000)
-    b = sim.simulate(p, n_steps=3000)
-    np.testing.assert_array_equal(a.phi_load, b.phi_load)
+def test_a_scenario_does_not_depend_on_its_batch():
+    """A trace is the same alone, in the middle of a batch and in a batch split into groups and threads."""
+    p = Params().replace(controller={"compensator": "cross", "T1": 0.4, "T2": 0.3})
+    others = [Params().replace(controller={"compensator": c}, plant={"backlash_deg": b})
+              for c, b in (("none", 0.5), ("bias", 2.0), ("ideal", 1.0), ("cross", 3.0))]
+    n = 3000
+    alone = sim.simulate_batch([p], n_steps=n)[0]
+    batch = others[:2] + [p] + others[2:]
+    mixed = sim.simulate_batch(batch, n_steps=n)[2]
+    grouped = sim.simulate_batch(batch, n_steps=n, max_bytes=2 * n * len(sim.SIGNALS) * 8)[2]
+    for name in sim.SIGNALS:
+        np.testing.assert_array_equal(alone.data[name], mixed.data[name])
+        np.testing.assert_array_equal(alone.data[name], grouped.data[name])
+    assert not np.array_equal(alone.phi_load, sim.simulate_batch(batch, n_steps=n)[3].phi_load)
 
 
 def test_plant_refuses_bad_input():
