@@ -1,9 +1,9 @@
-"""Bus factory and the loopback transport of the bench.
+"""Bus factory and the loopback transports of the bench.
 
 Nodes never construct a transport themselves: they get a ``can.BusABC`` from
 :func:`make_bus` (python-can's own configuration rules) or any object with
 python-can's ``send(msg)`` / ``recv(timeout)`` / ``shutdown()``, e.g. a
-fault-injecting wrapper or a serial transport (later issues).
+fault-injecting wrapper or the serial link's bus (:mod:`hil.serial`).
 
 Configuration, the python-can way (later sources fill in what earlier ones leave open):
 
@@ -13,11 +13,16 @@ Configuration, the python-can way (later sources fill in what earlier ones leave
 3. the environment ``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG``;
 4. python-can's config files (``~/can.conf``, ``/etc/can.conf``, ``~/.canrc``, ...).
 
-Loopback hub: this machine has no SocketCAN, so separate processes share a
-bus through python-can-remote's websocket server with a ``virtual`` bus
-behind it.  :func:`start_hub` runs ``python -m hil.wire.transport hub`` which binds
-**127.0.0.1 only** (python-can-remote's own CLI defaults to 0.0.0.0; a bench
-must never listen on other interfaces).  Clients use
+Loopback only: every host a bus would connect to -- a URL channel (``ws://``,
+``socket://``, ``rfc2217://``: the ``remote``, ``slcan``, ``serial`` ... interfaces) or a host
+keyword (``socketcand`` ``host=``) -- must be 127.0.0.0/8, ``::1`` or ``localhost``, unless
+``--allow-remote`` (or ``BACKLASH_HIL_ALLOW_REMOTE=1``) lifts the rule explicitly.
+
+Transports on this machine, which has no SocketCAN: ``udp_loopback``
+(:mod:`hil.wire.udp_loopback`, hub-less, authenticated per bus) and the loopback hub:
+:func:`start_hub` runs ``python -m hil.wire.transport hub``, python-can-remote's websocket
+server with a ``virtual`` bus behind it, bound to **127.0.0.1 only** (python-can-remote's
+own CLI defaults to 0.0.0.0; a bench must never listen on other interfaces).  Clients use
 ``interface="remote", channel="ws://127.0.0.1:PORT/"``.
 """
 from __future__ import annotations
@@ -25,10 +30,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
-import select
 import signal
-import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -37,11 +39,14 @@ from typing import Any
 
 import can
 
-LOOPBACK = "127.0.0.1"
+from hil.wire.udp_loopback import (LOOPBACK, LoopbackUdpBus, free_udp_block,  # noqa: F401  (re-exported)
+                                   new_udp_channel, parse_channel)
+
+ALLOW_REMOTE_ENV = "BACKLASH_HIL_ALLOW_REMOTE"
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = None) -> None:
-    """Add python-can's bus options plus ``--can-config FILE`` and ``--can-context NAME``."""
+    """Add python-can's bus options plus ``--can-config FILE``, ``--can-context NAME`` and ``--allow-remote``."""
     from can.cli import add_bus_arguments as _add
     _add(parser, prefix=prefix)
     dest = f"{prefix}_" if prefix else ""
@@ -52,6 +57,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = N
                         "~/can.conf, /etc/can.conf, ~/.canrc, then CAN_* environment)")
     g.add_argument(f"{opt}can-context", dest=f"{dest}can_context", metavar="NAME", default=None,
                    help="section of the python-can config file (python-can 'context')")
+    g.add_argument(f"{opt}allow-remote", dest=f"{dest}allow_remote", action="store_true",
+                   help="let URL-based transports (ws://, socket://, rfc2217://, socketcand host=...) reach "
+                        "hosts other than the loopback interface (default: refused)")
 
 
 def bus_config_from_args(args: argparse.Namespace, *, prefix: str | None = None) -> dict:
@@ -65,16 +73,24 @@ def bus_config_from_args(args: argparse.Namespace, *, prefix: str | None = None)
         cfg.update(getattr(args, p + "bus_kwargs"))
     cfg["_config_file"] = getattr(args, p + "can_config", None)
     cfg["_context"] = getattr(args, p + "can_context", None)
+    cfg["_allow_remote"] = bool(getattr(args, p + "allow_remote", False))
     return cfg
 
 
+#: bus keyword arguments that name a host to connect to (python-can's socketcand, ...)
+HOST_KWARGS = ("host", "hostname", "ip", "ip_address", "address", "server")
+
+
 def make_bus(interface: str | None = None, channel: Any = None, bitrate: int | None = None, *,
-             config_file: str | None = None, context: str | None = None, **kwargs: Any) -> can.BusABC:
+             config_file: str | None = None, context: str | None = None, allow_remote: bool = False,
+             **kwargs: Any) -> can.BusABC:
     """Open a python-can bus: ``can.Bus(interface=..., channel=..., bitrate=..., **kwargs)``.
 
     Arguments left ``None`` come from ``config_file`` (if given) and then from
-    python-can's usual sources (CAN_* environment, config files).  A ``remote``
-    channel must point at a loopback address (see :func:`check_loopback_url`).
+    python-can's usual sources (CAN_* environment, config files).  Every host the bus
+    would connect to -- a URL channel (``ws://``, ``socket://``, ``rfc2217://``, ...) or a
+    host keyword (``socketcand`` ``host=``) -- must be on the loopback interface unless
+    ``allow_remote`` (``--allow-remote``) says otherwise (see :func:`check_loopback_url`).
     """
     explicit = {k: v for k, v in dict(interface=interface, channel=channel, bitrate=bitrate).items()
                 if v is not None}
@@ -87,12 +103,24 @@ def make_bus(interface: str | None = None, channel: Any = None, bitrate: int | N
         cfg = can.util.load_config(config=explicit, context=context)
     else:
         cfg = can.util.load_config(config=explicit)
-    if cfg.get("interface") == "remote":
-        check_loopback_url(str(cfg.get("channel", "")))
     if cfg.get("interface") == "udp_multicast":
         raise ValueError("the udp_multicast interface sends to a multicast group; the bench does not use it "
-                         "(use the loopback hub: interface=remote, channel=ws://127.0.0.1:PORT/)")
+                         "(use udp_loopback, or the loopback hub: interface=remote, channel=ws://127.0.0.1:PORT/)")
+    check_bus_hosts(cfg, allow_remote=allow_remote)
     return can.Bus(**cfg)
+
+
+def check_bus_hosts(cfg: dict, *, allow_remote: bool = False) -> None:
+    """Refuse a bus configuration that would connect to a non-loopback host (module doc)."""
+    ch = cfg.get("channel")
+    if isinstance(ch, str) and "://" in ch:
+        check_loopback_url(ch, allow_remote=allow_remote)
+    elif cfg.get("interface") == "remote" and ch is not None:
+        check_loopback_url(str(ch), allow_remote=allow_remote)
+    for key in HOST_KWARGS:
+        if cfg.get(key) not in (None, ""):
+            check_loopback_url(f"{cfg.get('interface')}://{cfg[key]}", allow_remote=allow_remote,
+                               what=f"{cfg.get('interface')} {key}={cfg[key]}")
 
 
 def bus_from_args(args: argparse.Namespace, *, prefix: str | None = None, **overrides: Any) -> can.BusABC:
@@ -100,26 +128,43 @@ def bus_from_args(args: argparse.Namespace, *, prefix: str | None = None, **over
     cfg = bus_config_from_args(args, prefix=prefix)
     config_file = cfg.pop("_config_file")
     context = cfg.pop("_context")
+    allow_remote = cfg.pop("_allow_remote")
     cfg.update({k: v for k, v in overrides.items() if v is not None})
-    return make_bus(config_file=config_file, context=context, **cfg)
+    return make_bus(config_file=config_file, context=context, allow_remote=allow_remote, **cfg)
 
 
 def describe_bus(bus) -> str:
     return str(getattr(bus, "channel_info", None) or type(bus).__name__)
 
 
-def check_loopback_url(url: str) -> None:
-    """Refuse a remote-bus URL that is not on the loopback interface."""
-    rest = url.split("://", 1)[-1]
-    host = rest.split("/", 1)[0].rsplit(":", 1)[0].strip("[]")
-    if host == "localhost":
+def url_host(url: str) -> str:
+    """The host part of ``scheme://host:port/...`` (brackets of an IPv6 literal removed)."""
+    rest = url.split("://", 1)[-1].split("/", 1)[0].rsplit("@", 1)[-1]
+    if rest.startswith("["):
+        return rest[1:].split("]", 1)[0]
+    if rest.count(":") > 1:            # a bare IPv6 literal without a port
+        return rest
+    return rest.rsplit(":", 1)[0] if ":" in rest else rest
+
+
+def check_loopback_url(url: str, *, allow_remote: bool = False, what: str | None = None) -> None:
+    """Refuse a URL whose host is not on the loopback interface (127.0.0.0/8, ::1, localhost).
+
+    ``loop://`` and other host-less URLs pass.  ``allow_remote=True`` (the ``--allow-remote``
+    flag) or the environment ``BACKLASH_HIL_ALLOW_REMOTE=1`` lifts the rule explicitly.
+    """
+    if allow_remote or os.environ.get(ALLOW_REMOTE_ENV) == "1":
         return
+    if url.split("://", 1)[0] in ("loop", "spy", "alt", "hwgrep") or "://" not in url:
+        return
+    host = url_host(url)
     try:
         ok = ipaddress.ip_address(host).is_loopback
     except ValueError:
-        ok = False
+        ok = host == "localhost"
     if not ok:
-        raise ValueError(f"the bench only talks to a loopback hub (127.0.0.1), got {url!r}")
+        raise ValueError(f"the bench only connects to the loopback interface (127.0.0.1), got "
+                         f"{what or repr(url)}; pass --allow-remote to reach another host")
 
 
 def set_rt_priority(priority: int | None) -> None:
@@ -140,87 +185,8 @@ def set_rt_priority(priority: int | None) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# a hub-less loopback bus: UDP datagrams among a block of ports on 127.0.0.1
+# the hub-less loopback bus (hil.wire.udp_loopback), registered as python-can interface ``udp_loopback``
 # ----------------------------------------------------------------------------------------------
-class LoopbackUdpBus(can.BusABC):
-    """python-can bus over UDP on 127.0.0.1 among up to ``slots`` peers, without a hub.
-
-    ``channel="127.0.0.1:PORT"``: each bus binds the first free port of
-    PORT..PORT+slots-1 and sends every frame to all the other ports of the block
-    (one datagram each; ports nobody holds simply drop it).  Frames from one sender
-    stay in order (loopback UDP).  No echo to the sender, no hub process, nothing
-    leaves 127.0.0.1.  Registered as the python-can interface ``udp_loopback``.
-    """
-
-    _FMT = struct.Struct("<dIBB8s")        # timestamp, arbitration id, dlc, flags, data
-
-    def __init__(self, channel: str = "127.0.0.1:47100", slots: int = 4, rcvbuf: int = 4 << 20, **kwargs):
-        host, _, port = str(channel).rpartition(":")
-        host = host or LOOPBACK
-        if not ipaddress.ip_address(host).is_loopback:
-            raise ValueError(f"udp_loopback binds loopback addresses only, got {host!r}")
-        base, slots = int(port), int(slots)
-        if not 2 <= slots <= 64 or not 1024 <= base <= 65535 - slots:
-            raise ValueError(f"udp_loopback needs 2..64 slots above port 1024, got {channel!r}, slots={slots}")
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf))
-        for p in range(base, base + slots):
-            try:
-                self._sock.bind((host, p))
-                break
-            except OSError:
-                continue
-        else:
-            self._sock.close()
-            raise ValueError(f"udp_loopback: all {slots} ports from {base} are taken on {host}")
-        self.port = p
-        self._peers = [(host, q) for q in range(base, base + slots) if q != p]
-        self.channel_info = f"udp_loopback {host}:{base}+{slots} (port {p})"
-        self.channel = channel
-        super().__init__(channel=channel, **kwargs)
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        flags = (1 if msg.is_extended_id else 0) | (2 if msg.is_remote_frame else 0) | \
-            (4 if msg.is_error_frame else 0)
-        ts = msg.timestamp if msg.timestamp else time.time()
-        pkt = self._FMT.pack(ts, msg.arbitration_id, msg.dlc, flags, bytes(msg.data))
-        sendto = self._sock.sendto
-        for peer in self._peers:
-            try:
-                sendto(pkt, peer)
-            except ConnectionRefusedError:      # an ICMP from an earlier datagram to a free port
-                pass
-
-    def _recv_internal(self, timeout: float | None):
-        sock = self._sock
-        if timeout is not None and timeout <= 0:
-            r, _, _ = select.select([sock], [], [], 0)
-        else:
-            r, _, _ = select.select([sock], [], [], timeout)
-        if not r:
-            return None, False
-        while True:
-            try:
-                pkt = sock.recv(64)
-                break
-            except ConnectionRefusedError:
-                continue
-        if len(pkt) != self._FMT.size:
-            return None, False
-        ts, fid, dlc, flags, data = self._FMT.unpack(pkt)
-        n = min(dlc, 8)
-        return can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & 1),
-                           is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4),
-                           dlc=dlc, data=data[:n], is_rx=True), False
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        self._sock.close()
-
-
 def _register_udp_loopback() -> None:
     """Make ``interface="udp_loopback"`` known to python-can (the entry point does it when installed)."""
     from can import interfaces
@@ -234,26 +200,6 @@ def _register_udp_loopback() -> None:
 
 
 _register_udp_loopback()
-
-
-def free_udp_block(slots: int = 4, lo: int = 40000, hi: int = 60000) -> int:
-    """A base port whose ``slots`` UDP ports on 127.0.0.1 are all free right now."""
-    import random
-    for _ in range(200):
-        base = random.randrange(lo, hi - slots)
-        socks = []
-        try:
-            for p in range(base, base + slots):
-                s_ = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s_)
-                s_.bind((LOOPBACK, p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s_ in socks:
-                s_.close()
-    raise RuntimeError("no free block of UDP ports on 127.0.0.1")
 
 
 # ----------------------------------------------------------------------------------------------
