@@ -20,6 +20,8 @@ from firmware_model.board_q import BoardCoeffs
 from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
 from firmware_model.fixedpoint import INT16_MAX, INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN
 
+__all__ = ["WIDTH", "Row", "analyse", "summary"]
+
 WIDTH = {"q31": (INT32_MIN, INT32_MAX), "q63": (INT64_MIN, INT64_MAX), "int16": (-INT16_MAX - 1, INT16_MAX)}
 
 

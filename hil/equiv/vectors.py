@@ -24,8 +24,12 @@ import numpy as np
 
 from firmware_model.board_q import BoardCoeffs, board_init, board_step
 
-from hil.equiv.equivalence import compile_params, open_loop_stimuli
+from hil.equiv.boards import compile_params
+from hil.equiv.stimuli import open_loop_stimuli
 from hil.params import Params
+
+__all__ = ["FORMAT", "INPUTS", "COLUMNS", "COEFF_FIELDS", "run_case", "golden_vectors", "write", "read", "coeffs_from",
+           "replay"]
 
 FORMAT = "backlash-hil golden vectors v1"
 INPUTS = ("phi_c", "phi_l")

@@ -38,6 +38,9 @@ from virtual_plant.plant import Plant
 from hil.params import Params
 from hil.sim.reference import reference_coeffs, reference_controller
 
+__all__ = ["SIGNALS", "Trace", "n_steps_for", "guidance_angles", "guidance_counts", "effective_plant",
+           "simulate_batch", "simulate", "reference_board", "run_loop"]
+
 #: Trace columns recorded per sample (in this order in the compiled kernel).
 SIGNALS = ("phi_c", "phi_load", "w_load", "w_m1", "w_m2", "i1", "i2", "u1", "u2",
            "tau_g1", "tau_g2", "w1_ref", "w2_ref")

@@ -11,6 +11,9 @@ import math
 
 import numpy as np
 
+__all__ = ["OPP_THRESHOLD", "THRUST_FRACTION", "RESIDUAL_HARMONICS", "steady_window", "residual", "mutual_torque",
+           "drive_metrics", "efficiency_over_time", "standstill_pp_mdeg"]
+
 #: a gear torque counts as "acting" above this share of one motor's rated output torque
 OPP_THRESHOLD = 0.005
 #: thrust (mutual) torques are "present" when the opposition fraction exceeds this
