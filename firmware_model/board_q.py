@@ -26,8 +26,8 @@ Formats (all chosen by :func:`compile_board`, documented in docs/fixed-point.md)
   rounding on the accumulation at all, so a lag reaches a constant input exactly;
 * coefficients are q31 integers with a per-coefficient shift.
 
-Nothing here imports numpy, python-can, math or anything that does I/O; floats
-appear only in :func:`compile_board`.  The step never raises for any int32 input:
+Nothing here imports numpy, python-can or anything that does I/O; math and floats
+appear only at compile time (:func:`compile_board` and its input checks), never in the step.  The step never raises for any int32 input:
 out-of-range inputs saturate and are counted in the state.
 """
 from __future__ import annotations
