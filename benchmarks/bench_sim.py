@@ -474,22 +474,65 @@ def bench_step() -> None:
 
 
 # --------------------------------------------------------------------------- main
+#: batch kernel throughput goal (issue 16): simulated s per wall s on one core
+GOAL_KERNEL_PER_CORE = 5000.0
+
+
+def bench_kernel(repeats: int = 3, n_steps: int = 20000) -> None:
+    """The batch kernels on ONE thread, "vec" (SIMD lanes) and "scalar", timed alternately.
+
+    A batch of 2 x model.LANES default-calibration scenarios (cross at 16 values of T, bias at
+    16 deltas), ``n_steps`` periods each; best of ``repeats`` (the load of other sessions only
+    ever slows a run).  Also checks the two kernels' traces are bit-identical.
+    """
+    hr("0. batch kernel throughput, one thread (simulated s per wall s per core)")
+    base = Params()
+    L = m.LANES
+    scs = [hil.study.paper.scenario(base, "cross", T=0.1 * j) for j in range(L)] + \
+          [hil.study.paper.scenario(base, "bias", delta_deg=0.001 * (j + 1)) for j in range(L)]
+    best = {"vec": math.inf, "scalar": math.inf}
+    trs = {}
+    for kern in best:
+        sim.simulate_batch(scs[:1], n_steps=10, kernel=kern, threads=1)     # compile / load the cache
+    for _ in range(repeats):
+        for kern in best:
+            t0 = time.perf_counter()
+            trs[kern] = sim.simulate_batch(scs, n_steps=n_steps, kernel=kern, threads=1)
+            best[kern] = min(best[kern], time.perf_counter() - t0)
+    sim_s = len(scs) * n_steps * base.controller.Ts
+    rate = {k: sim_s / v for k, v in best.items()}
+    same = all(np.array_equal(a.data[c], b.data[c]) for a, b in zip(trs["vec"], trs["scalar"]) for c in a.data)
+    print(f"{len(scs)} scenarios x {n_steps * base.controller.Ts:g} s, best of {repeats}, load average "
+          f"{os.getloadavg()[0]:.2f}")
+    print(f"vec    : {rate['vec']:8,.0f} simulated s per wall s per core")
+    print(f"scalar : {rate['scalar']:8,.0f} simulated s per wall s per core (ratio vec/scalar "
+          f"{rate['vec'] / rate['scalar']:.2f}, same moment)")
+    print(f"traces bit-identical: {same}")
+    record("batch kernel, one core (vec)", f"{rate['vec']:,.0f} sim s / wall s (goal >= {GOAL_KERNEL_PER_CORE:,.0f})",
+           rate["vec"] >= GOAL_KERNEL_PER_CORE)
+    record("vec / scalar kernel, same moment", f"{rate['vec'] / rate['scalar']:.2f}x", None)
+    record("vec kernel bit-identical to scalar", str(same), same)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=7, help="timed runs of the single scenario (default 7)")
     ap.add_argument("--scipy-seconds", type=float, default=10.0,
                     help="simulated window of the solve_ivp run [s] (default 10)")
     ap.add_argument("--no-cli", action="store_true", help="skip timing the `backlash-hil paper` command")
+    ap.add_argument("--kernel-only", action="store_true", help="only section 0, the batch kernel throughput")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     print(f"bench_sim: Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
           f"numba {numba.__version__} ({numba.config.NUMBA_NUM_THREADS} threads), {os.cpu_count()} CPUs, "
           f"{platform.processor() or platform.machine()}; load average {os.getloadavg()[0]:.2f}")
-    bench_compile()
-    rate = bench_single(a.repeats)
-    bench_paper(not a.no_cli)
-    bench_scipy(a.scipy_seconds, rate)
-    bench_step()
+    bench_kernel()
+    if not a.kernel_only:
+        bench_compile()
+        rate = bench_single(a.repeats)
+        bench_paper(not a.no_cli)
+        bench_scipy(a.scipy_seconds, rate)
+        bench_step()
     hr("6. goals and checks")
     w = max(len(r[0]) for r in results)
     for what, measured, ok in results:

@@ -187,3 +187,170 @@ def initial_state(p: np.ndarray, preload: float = 0.0) -> np.ndarray:
     x[X_TH1] = preload * p[P_N]
     x[X_TH2] = -preload * p[P_N]
     return x
+
+
+
+# ---- lanes: LANES scenarios side by side, so that the loops over them vectorise (SIMD) ----
+# One flat float64 array M of N_ROWS * LANES values holds everything (rows of LANES values, row
+# offsets R_* are compile-time constants): with one array and constant distances between rows the
+# compiler proves the loops free of aliasing and vectorises them.  Each lane does the same
+# floating-point operations in the same order as derivatives/rk4_step/outputs above (no fastmath,
+# no contraction), so every scenario is bit-identical to the scalar path.  tanh (libm) runs in a
+# loop of its own.  error_model="numpy": no ZeroDivisionError branch in the loops (it blocks
+# vectorisation); the divisors are parameters validated > 0, so no result changes.
+LANES = 16
+R_X, R_K1, R_K2, R_K3, R_K4, R_T, R_P = 0, 12, 24, 36, 48, 60, 72
+R_W1, R_W2, R_FR, R_O = R_P + N_PARAM, R_P + N_PARAM + 1, R_P + N_PARAM + 2, R_P + N_PARAM + 3
+N_ROWS = R_O + 6
+
+
+def lanes_array() -> np.ndarray:
+    """A zeroed lane array M (float64[N_ROWS * LANES])."""
+    return np.zeros(N_ROWS * LANES)
+
+
+@njit(cache=True, error_model="numpy")
+def derivatives_lanes(M, rd):
+    """dx/dt at the state in rows R_T.. (references R_W1, R_W2) into rows rd..rd+11 (rd one of R_K*)."""
+    L = LANES
+    for b in range(L):
+        wl = M[(R_T + X_WL) * L + b]
+        M[R_FR * L + b] = M[(R_P + P_BL) * L + b] * wl + M[(R_P + P_TC) * L + b] * math.tanh(wl / M[(R_P + P_WS) * L + b])
+    if rd == R_K1:
+        _deriv_rows(M, R_K1)
+    elif rd == R_K2:
+        _deriv_rows(M, R_K2)
+    elif rd == R_K3:
+        _deriv_rows(M, R_K3)
+    else:
+        _deriv_rows(M, R_K4)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _deriv_rows(M, rd):
+    L = LANES
+    for b in range(L):
+        n = M[(R_P + P_N) * L + b]
+        h = M[(R_P + P_HALFGAP) * L + b]
+        c = M[(R_P + P_C) * L + b]
+        d = M[(R_P + P_D) * L + b]
+        r = M[(R_P + P_R) * L + b]
+        k = M[(R_P + P_K) * L + b]
+        ll = M[(R_P + P_L) * L + b]
+        jm = M[(R_P + P_JM) * L + b]
+        bm = M[(R_P + P_BM) * L + b]
+        ki = M[(R_P + P_KI) * L + b]
+        kaw = M[(R_P + P_KAW) * L + b]
+        ks = M[(R_P + P_KS) * L + b]
+        imax = M[(R_P + P_IMAX) * L + b]
+        kp = M[(R_P + P_KP) * L + b]
+        umax = M[(R_P + P_UMAX) * L + b]
+        thl = M[(R_T + X_THL) * L + b]
+        wl = M[(R_T + X_WL) * L + b]
+        pel = 0.0
+        loss = 0.0
+        tgs = 0.0
+        for ch in range(2):
+            o = 4 * ch
+            i = M[(R_T + o + X_I1) * L + b]
+            w = M[(R_T + o + X_W1) * L + b]
+            e = M[(R_T + o + X_TH1) * L + b] / n - thl
+            ed = w / n - wl
+            tg = 0.0
+            es = 0.0
+            if e > h:
+                tg = c * (e - h) + d * ed
+                tg = tg if tg > 0.0 else 0.0
+                es = e - h
+            elif e < -h:
+                tg = c * (e + h) + d * ed
+                tg = tg if tg < 0.0 else 0.0
+                es = e + h
+            wref = M[(R_W1 + ch) * L + b]
+            i_ref = ks * (wref - w)
+            if i_ref > imax:
+                i_ref = imax
+            elif i_ref < -imax:
+                i_ref = -imax
+            u_un = kp * (i_ref - i) + M[(R_T + o + X_XC1) * L + b]
+            u = u_un
+            if u > umax:
+                u = umax
+            elif u < -umax:
+                u = -umax
+            M[(rd + o + X_I1) * L + b] = (u - r * i - k * w) / ll
+            M[(rd + o + X_XC1) * L + b] = ki * (i_ref - i) + kaw * (u - u_un)
+            M[(rd + o + X_W1) * L + b] = (k * i - bm * w - tg / n) / jm
+            M[(rd + o + X_TH1) * L + b] = w
+            pel += u * i
+            loss += r * i * i + bm * w * w + tg * ed - c * es * ed
+            tgs = tgs + tg if ch == 1 else tg
+        fr = M[R_FR * L + b]
+        M[(rd + X_WL) * L + b] = (tgs - fr) / M[(R_P + P_JL) * L + b]
+        M[(rd + X_THL) * L + b] = wl
+        M[(rd + X_EEL) * L + b] = pel
+        M[(rd + X_ELOSS) * L + b] = loss + fr * wl
+
+
+
+@njit(cache=True, error_model="numpy")
+def advance_lanes(M, period, substeps):
+    """:func:`advance` for every lane: the state in rows R_X.., held references in R_W1, R_W2."""
+    L = LANES
+    h = period / substeps
+    for _ in range(substeps):
+        for j in range(N_STATE * L):
+            M[R_T * L + j] = M[R_X * L + j]
+        derivatives_lanes(M, R_K1)
+        for j in range(N_STATE * L):
+            M[R_T * L + j] = M[R_X * L + j] + 0.5 * h * M[R_K1 * L + j]
+        derivatives_lanes(M, R_K2)
+        for j in range(N_STATE * L):
+            M[R_T * L + j] = M[R_X * L + j] + 0.5 * h * M[R_K2 * L + j]
+        derivatives_lanes(M, R_K3)
+        for j in range(N_STATE * L):
+            M[R_T * L + j] = M[R_X * L + j] + h * M[R_K3 * L + j]
+        derivatives_lanes(M, R_K4)
+        for j in range(N_STATE * L):
+            M[R_X * L + j] += h / 6.0 * (M[R_K1 * L + j] + 2.0 * M[R_K2 * L + j] + 2.0 * M[R_K3 * L + j]
+                                         + M[R_K4 * L + j])
+
+
+@njit(cache=True, error_model="numpy")
+def outputs_lanes(M):
+    """:func:`outputs` for every lane into rows R_O..R_O+5 (tau_g1, tau_g2, u1, u2, i_ref1, i_ref2)."""
+    L = LANES
+    for b in range(L):
+        p_thl = M[(R_X + X_THL) * L + b]
+        p_wl = M[(R_X + X_WL) * L + b]
+        n = M[(R_P + P_N) * L + b]
+        h = M[(R_P + P_HALFGAP) * L + b]
+        c = M[(R_P + P_C) * L + b]
+        d = M[(R_P + P_D) * L + b]
+        for ch in range(2):
+            o = 4 * ch
+            e = M[(R_X + o + X_TH1) * L + b] / n - p_thl
+            w = M[(R_X + o + X_W1) * L + b]
+            ed = w / n - p_wl
+            tg = 0.0
+            if e > h:
+                tg = c * (e - h) + d * ed
+                tg = tg if tg > 0.0 else 0.0
+            elif e < -h:
+                tg = c * (e + h) + d * ed
+                tg = tg if tg < 0.0 else 0.0
+            i_ref = M[(R_P + P_KS) * L + b] * (M[(R_W1 + ch) * L + b] - w)
+            imax = M[(R_P + P_IMAX) * L + b]
+            if i_ref > imax:
+                i_ref = imax
+            elif i_ref < -imax:
+                i_ref = -imax
+            u = M[(R_P + P_KP) * L + b] * (i_ref - M[(R_X + o + X_I1) * L + b]) + M[(R_X + o + X_XC1) * L + b]
+            umax = M[(R_P + P_UMAX) * L + b]
+            if u > umax:
+                u = umax
+            elif u < -umax:
+                u = -umax
+            M[(R_O + ch) * L + b] = tg
+            M[(R_O + 2 + ch) * L + b] = u
+            M[(R_O + 4 + ch) * L + b] = i_ref

@@ -39,7 +39,7 @@ from hil.params import Params
 from hil.sim.reference import reference_coeffs, reference_controller
 
 __all__ = ["SIGNALS", "Trace", "n_steps_for", "guidance_angles", "guidance_counts", "effective_plant",
-           "simulate_batch", "simulate", "reference_board", "run_loop"]
+           "KERNELS", "simulate_batch", "simulate", "reference_board", "run_loop"]
 
 #: Trace columns recorded per sample (in this order in the compiled kernel).
 SIGNALS = ("phi_c", "phi_load", "w_load", "w_m1", "w_m2", "i1", "i2", "u1", "u2",
@@ -124,27 +124,88 @@ def effective_plant(params: Params):
     return params.plant
 
 
-# Serial kernel, released GIL: batches are split across threads by the caller.  (numba's
+@njit(cache=True)
+def _board(phi_c, thl, bits, lsb, S, b, C):
+    """The float reference board of scenario b: encoder counts of thl, one controller step.
+
+    S[3, B] holds the controller states (integrator, lag 1, lag 2), updated in place;
+    C[b] the coefficients (ReferenceCoeffs.as_tuple).  Returns (w1, w2) [rad/s].
+    """
+    cl = _absolute_counts(thl, bits)
+    w1, w2, S[0, b], S[1, b], S[2, b], th, v = _controller_step(
+        phi_c, cl * lsb, S[0, b], S[1, b], S[2, b], int(C[b, 0]), C[b, 1], C[b, 2], C[b, 3],
+        C[b, 4], C[b, 5], C[b, 6], C[b, 7], C[b, 8], C[b, 9], C[b, 10])
+    return w1, w2
+
+
+# Serial kernels, released GIL: batches are split across threads by the caller.  (numba's
 # parallel=True lowering changed floating-point results against the Python loop, so the
 # compiled path would no longer be bit-identical to run_loop; threads keep it identical.)
-@njit(cache=True, nogil=True)
-def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
+@njit(cache=True, nogil=True, error_model="numpy")
+def _batch_kernel_vec(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
+    """The batch in the inner loop (model.*_lanes): SIMD across groups of model.LANES scenarios.
+
+    A short last group is padded with copies of its last scenario (results dropped); lanes
+    never mix, so every scenario is bit-identical to _batch_kernel whatever the grouping.
+    """
     B = X0.shape[0]
     n = cc.shape[0]
+    L = m.LANES
+    M = np.zeros(m.N_ROWS * L)
+    S = np.zeros((3, L))
+    C_g = np.zeros((L, C.shape[1]))
+    for g0 in range(0, B, L):
+        nb = min(L, B - g0)
+        M[:] = 0.0
+        S[:, :] = 0.0
+        for b in range(L):
+            src = g0 + (b if b < nb else nb - 1)
+            for j in range(m.N_STATE):
+                M[(m.R_X + j) * L + b] = X0[src, j]
+            for j in range(m.N_PARAM):
+                M[(m.R_P + j) * L + b] = P[src, j]
+            C_g[b, :] = C[src, :]
+        for k in range(n):
+            phi = cc[k] * lsb
+            for b in range(L):
+                w1, w2 = _board(phi, M[(m.R_X + m.X_THL) * L + b], bits, lsb, S, b, C_g)
+                M[m.R_W1 * L + b] = w1
+                M[m.R_W2 * L + b] = w2
+            m.outputs_lanes(M)
+            for b in range(nb):
+                r = out[g0 + b, k]
+                r[0] = phi                     # columns in the order of SIGNALS
+                r[1] = M[(m.R_X + m.X_THL) * L + b]
+                r[2] = M[(m.R_X + m.X_WL) * L + b]
+                r[3] = M[(m.R_X + m.X_W1) * L + b]
+                r[4] = M[(m.R_X + m.X_W2) * L + b]
+                r[5] = M[(m.R_X + m.X_I1) * L + b]
+                r[6] = M[(m.R_X + m.X_I2) * L + b]
+                r[7] = M[(m.R_O + 2) * L + b]
+                r[8] = M[(m.R_O + 3) * L + b]
+                r[9] = M[m.R_O * L + b]
+                r[10] = M[(m.R_O + 1) * L + b]
+                r[11] = M[m.R_W1 * L + b]
+                r[12] = M[m.R_W2 * L + b]
+            m.advance_lanes(M, Ts, nsub)
+        for b in range(nb):
+            for j in range(m.N_STATE):
+                xend[g0 + b, j] = M[(m.R_X + j) * L + b]
+
+
+@njit(cache=True, nogil=True)
+def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
+    """One scenario after the other (model.advance): the scalar reference of _batch_kernel_vec."""
+    B = X0.shape[0]
+    n = cc.shape[0]
+    S = np.zeros((3, B))
     for b in range(B):
         x = X0[b].copy()
         p = P[b]
         work = np.zeros((5, X0.shape[1]))
         o = np.zeros(6)
-        mode = int(C[b, 0])
-        xi = 0.0
-        y1 = 0.0
-        y2 = 0.0
         for k in range(n):
-            cl = _absolute_counts(x[m.X_THL], bits)
-            w1, w2, xi, y1, y2, th, v = _controller_step(
-                cc[k] * lsb, cl * lsb, xi, y1, y2, mode, C[b, 1], C[b, 2], C[b, 3],
-                C[b, 4], C[b, 5], C[b, 6], C[b, 7], C[b, 8], C[b, 9], C[b, 10])
+            w1, w2 = _board(cc[k] * lsb, x[m.X_THL], bits, lsb, S, b, C)
             m.outputs(x, w1, w2, p, o)
             r = out[b, k]
             r[0] = cc[k] * lsb             # columns in the order of SIGNALS
@@ -164,16 +225,26 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
         xend[b] = x
 
 
-def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend) -> None:
-    """Run the kernel on contiguous slices of the batch, one thread per core."""
+#: batch kernels by name: "vec" (default, SIMD across scenarios) and "scalar" (one after the other)
+KERNELS = {"vec": _batch_kernel_vec, "scalar": _batch_kernel}
+
+
+def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend, kernel: str = "vec",
+                 threads: int | None = None) -> None:
+    """Run the kernel on contiguous slices of the batch, one thread per core (or ``threads``)."""
+    kern = KERNELS[kernel]
     B = X0.shape[0]
-    nthreads = max(1, min(B, os.cpu_count() or 1))
+    nthreads = max(1, min(B, threads or os.cpu_count() or 1))
     bounds = [(B * j // nthreads, B * (j + 1) // nthreads) for j in range(nthreads)]
-    if nthreads == 1:
-        _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend)
+    if kernel == "vec":      # whole lane groups per thread, as even as possible
+        ng = -(-B // m.LANES)
+        cuts = [min(B, m.LANES * (ng * j // nthreads)) for j in range(nthreads + 1)]
+        bounds = [(a, b) for a, b in zip(cuts, cuts[1:]) if b > a]
+    if len(bounds) == 1:
+        kern(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend)
         return
-    with ThreadPoolExecutor(nthreads) as ex:
-        futs = [ex.submit(_batch_kernel, X0[a:b], P[a:b], C[a:b], cc, lsb, bits, Ts, nsub,
+    with ThreadPoolExecutor(len(bounds)) as ex:
+        futs = [ex.submit(kern, X0[a:b], P[a:b], C[a:b], cc, lsb, bits, Ts, nsub,
                           out[a:b], xend[a:b]) for a, b in bounds]
         for f in futs:
             f.result()
@@ -190,14 +261,19 @@ def _check_common(scenarios: Sequence[Params]) -> None:
 
 def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
                    max_bytes: int = 256 << 20, progress: Callable[[int], None] | None = None,
-                   guidance: np.ndarray | None = None) -> list[Trace]:
+                   guidance: np.ndarray | None = None, kernel: str = "vec",
+                   threads: int | None = None) -> list[Trace]:
     """Simulate scenarios with the float reference board; one :class:`Trace` each.
 
     Scenarios must share Ts, guidance, interface and sim settings (plant and
     controller may differ).  Runs in groups whose trace memory stays below
     ``max_bytes``; ``progress(k)`` is called with the number of scenarios done.
     ``guidance`` optionally replaces phi_c [rad] per sample (shape (n_steps,)).
+    ``kernel``: "vec" (SIMD across scenarios) or "scalar"; both give bit-identical traces.
+    ``threads``: kernel threads (default: one per core).
     """
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {sorted(KERNELS)}, got {kernel!r}")
     scenarios = list(scenarios)
     if not scenarios:
         return []
@@ -220,7 +296,7 @@ def simulate_batch(scenarios: Sequence[Params], n_steps: int | None = None,
         X0 = np.stack([m.initial_state(P[j]) for j in range(len(chunk))])
         out = np.empty((len(chunk), n, len(SIGNALS)))
         xend = np.empty_like(X0)
-        _run_threads(X0, P, C, cc, lsb, bits, Ts, p0.sim.substeps, out, xend)
+        _run_threads(X0, P, C, cc, lsb, bits, Ts, p0.sim.substeps, out, xend, kernel, threads)
         for j, s in enumerate(chunk):
             data = {name: out[j, :, c].copy() for name, c in _COL.items()}
             traces.append(Trace(params=s, t=t, data=data, energy_in=float(xend[j, m.X_EEL]),
