@@ -19,6 +19,7 @@ import numpy as np
 from hil.sim import metrics as mx
 from hil.params import Params
 from hil.sim.loop import Trace, simulate_batch
+from hil.study import beyond
 
 #: cross-scheme time constants of the named scenarios [s] (paper: 0.2 and 1.0 s, Figs 7 and 8)
 CROSS_T = (0.2, 0.4, 0.65, 1.0, 2.0)
@@ -176,4 +177,4 @@ def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], 
         paper_figures.write_all(out, results, traces)
     from hil.study.summary import write_summary
     write_summary(out / "summary.md", results)
-    return results
+    return beyond.extend(base, results, out, figures)      # the new compensators (issue 15), after the paper's
