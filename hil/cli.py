@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from importlib.metadata import PackageNotFoundError, version
 
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = [
@@ -22,24 +23,66 @@ COMMANDS = [
 ]
 
 
+#: python-can interfaces the bench refuses (``hil.wire.transport.make_bus`` says why): not offered by ``-i``
+REFUSED_INTERFACES = ("udp_multicast",)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: ``backlash-hil run: error: argument --x: ... (see --help)``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def package_version() -> str:
+    try:
+        return version("backlash-hil")
+    except PackageNotFoundError:           # a source tree without an install
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="backlash-hil",
         description="Backlash compensation in two-motor drives: simulation, fixed-point "
                     "firmware model and CAN/serial HIL bench.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser.add_argument("--version", action="version", version=f"backlash-hil {package_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=Parser)
     for modname in COMMANDS:
         importlib.import_module(modname).add_parser(sub)
+    for p in sub.choices.values():
+        _offer_accepted_interfaces(p)
     return parser
 
 
+def _offer_accepted_interfaces(p: argparse.ArgumentParser) -> None:
+    """``-i`` lists only the interfaces the bench accepts (python-can's list less REFUSED_INTERFACES)."""
+    for a in p._actions:
+        if a.dest.endswith("interface") and a.choices and any(r in a.choices for r in REFUSED_INTERFACES):
+            a.choices = [c for c in a.choices if c not in REFUSED_INTERFACES]
+
+
+def _one_line(e: BaseException) -> str:
+    """The message of an expected error, on one line."""
+    import can
+    if isinstance(e, can.exceptions.CanInterfaceNotImplementedError) and "None" in str(e):
+        return ("no CAN interface configured: give -i/--interface and -c/--channel, the CAN_INTERFACE/CAN_CHANNEL "
+                "environment or a python-can config file (--can-config FILE)")
+    if isinstance(e, OSError) and e.filename is not None and e.strerror:
+        return f"{e.filename}: {e.strerror}"
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if isinstance(e, (ValueError, OSError)) else f"{type(e).__name__}: {text}"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; expected errors (bad input, files, the bus) end in one line and exit 2."""
+    import can
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"backlash-hil {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, OSError, can.CanError) as e:
+        print(f"backlash-hil {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"backlash-hil {args.command}: interrupted", file=sys.stderr)

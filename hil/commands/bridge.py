@@ -11,6 +11,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
+    from hil.argtypes import out_file, positive_float, serial_port
     from hil.wire.transport import add_bus_arguments
     p = sub.add_parser(
         "bridge", help="relay between a CAN bus and a board on a UART (serial link protocol)",
@@ -19,22 +20,22 @@ def add_parser(sub) -> None:
                     "and the harness run unchanged against a board on a UART. Reconnects when the port "
                     "fails; prints link statistics and latencies at the end (SIGINT/SIGTERM) and every "
                     "--report-every seconds.")
-    p.add_argument("--serial", metavar="URL",
+    p.add_argument("--serial", metavar="URL", type=serial_port,
                    help="the board's port: /dev/ttyUSB0, socket://127.0.0.1:PORT, a pty path, loop://")
     p.add_argument("--baud", type=int, default=None,
                    help="UART rate [bit/s] (default: the smallest standard rate the link budget needs at "
                         "the control period; see --budget)")
     p.add_argument("--params", metavar="TOML", help="parameter file (the control period sets the budget)")
-    p.add_argument("--silence-ms", type=float, default=50.0,
+    p.add_argument("--silence-ms", type=positive_float, default=50.0,
                    help="report the board silent after this long without a frame while feedback flows "
                         "(default: 50)")
-    p.add_argument("--reconnect-ms", type=float, default=200.0,
+    p.add_argument("--reconnect-ms", type=positive_float, default=200.0,
                    help="retry interval when the port is gone (default: 200)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--report-every", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--report-every", type=positive_float, default=None, metavar="S",
                    help="log the statistics every S seconds")
-    p.add_argument("--stats-json", metavar="FILE", help="write the final statistics as JSON")
-    p.add_argument("--log", metavar="FILE", help="also write the log to FILE")
+    p.add_argument("--stats-json", type=out_file, metavar="FILE", help="write the final statistics as JSON")
+    p.add_argument("--log", type=out_file, metavar="FILE", help="also write the log to FILE")
     p.add_argument("--budget", action="store_true", help="print the UART budget of the cycle and exit")
     add_bus_arguments(p)
     p.set_defaults(func=run)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 import time
 
+from hil.argtypes import out_dir
 from hil.wire import protocol as P
 from hil.wire.recorder import graceful_signals
 from hil.commands.run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
@@ -16,7 +17,7 @@ def add_parser(sub) -> None:
                                    "(report.json, summary.txt, plots.png) and the frame logs (bus.blf, bus.log) "
                                    "to ./hil-demo (--out DIR to change); exit 0 on pass, 1 on fail.")
     add_scenario_arguments(p)
-    p.add_argument("--out", default="hil-demo", metavar="DIR", help="output folder (default: ./hil-demo)")
+    p.add_argument("--out", default="hil-demo", type=out_dir, metavar="DIR", help="output folder (default: ./hil-demo)")
     p.add_argument("--impl", choices=("python", "c"), default="python",
                    help="board implementation: the Python integer model (default) or the native C port")
     p.set_defaults(func=run)

@@ -6,6 +6,7 @@ from firmware_model.design import COMPENSATORS
 import json
 from pathlib import Path
 
+from hil.argtypes import out_file
 from hil.params import Params
 
 
@@ -25,7 +26,7 @@ def add_parser(sub) -> None:
     lv.add_argument("--full", dest="level", action="store_const", const="full",
                     help="long stimuli (20000 steps each) and the whole guidance run")
     p.add_argument("--open-loop-only", action="store_true", help="skip the closed-loop part")
-    p.add_argument("--json", metavar="FILE", help="also write the result as JSON (top-level boolean 'pass')")
+    p.add_argument("--json", metavar="FILE", type=out_file, help="also write the result as JSON (top-level boolean 'pass')")
     p.set_defaults(func=run, level="default")
 
 

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from hil.argtypes import nonneg_int, out_dir, positive_int
 from hil.params import Params
 
 
@@ -23,9 +24,9 @@ def add_parser(sub) -> None:
                                    "DLC, babbling node, bus-off) with the plant, board and harness as threads, and "
                                    "judges each against the baseline. Exit 0 if every fault was handled.")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
-    p.add_argument("--cycles", type=int, default=3000, metavar="N", help="cycles per run (default 3000)")
-    p.add_argument("--start", type=int, default=600, metavar="K", help="first faulty cycle (default 600)")
-    p.add_argument("--length", type=int, default=400, metavar="N",
+    p.add_argument("--cycles", type=positive_int, default=3000, metavar="N", help="cycles per run (default 3000)")
+    p.add_argument("--start", type=nonneg_int, default=600, metavar="K", help="first faulty cycle (default 600)")
+    p.add_argument("--length", type=positive_int, default=400, metavar="N",
                    help="length of the rate-based fault windows in cycles (default 400)")
     p.add_argument("--only", action="append", choices=KINDS, metavar="KIND",
                    help=f"run only these kinds (repeatable; {', '.join(KINDS)})")
@@ -33,11 +34,11 @@ def add_parser(sub) -> None:
                    help="a custom fault instead of the default set: KIND:TARGET[:key=value,...], e.g. "
                         "corrupt_crc:PLANT_FEEDBACK:rate=0.1,start=500,stop=900 or bus_off:board:start=500,stop=600")
     p.add_argument("--seed", type=int, default=1, help="random seed of the fault draws (default 1)")
-    p.add_argument("--board-watchdog", type=int, metavar="N", help="board watchdog periods (default 5; 0 off)")
-    p.add_argument("--plant-watchdog", type=int, metavar="N", help="plant watchdog periods (default 10; 0 off)")
+    p.add_argument("--board-watchdog", type=nonneg_int, metavar="N", help="board watchdog periods (default 5; 0 off)")
+    p.add_argument("--plant-watchdog", type=nonneg_int, metavar="N", help="plant watchdog periods (default 10; 0 off)")
     p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
     p.add_argument("--channel", help="python-can channel (default: a private virtual channel)")
-    p.add_argument("--out", default="faults-out", metavar="DIR", help="output folder (default ./faults-out)")
+    p.add_argument("--out", default="faults-out", type=out_dir, metavar="DIR", help="output folder (default ./faults-out)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 

@@ -7,6 +7,7 @@ from tqdm import tqdm
 
 from hil.study.paper import run_study
 from hil.study.summary import _fmt
+from hil.argtypes import out_dir
 from hil.params import Params
 
 
@@ -15,7 +16,7 @@ def add_parser(sub) -> None:
                        description="Runs the paper's scenarios (ideal, none, bias, cross), the T sweeps at 1x "
                                    "and 2x backlash and the bias search in compiled batches; writes "
                                    "DIR/results.json, DIR/summary.md and PNG figures like Figs. 6-10.")
-    p.add_argument("--out", default="paper-out", metavar="DIR", help="output folder (default: paper-out)")
+    p.add_argument("--out", default="paper-out", type=out_dir, metavar="DIR", help="output folder (default: paper-out)")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.set_defaults(func=run)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 import time
 
+from hil.argtypes import out_dir
 from hil.commands.run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
 from hil.wire.recorder import graceful_signals
 
@@ -20,7 +21,7 @@ def add_parser(sub) -> None:
                                    "equal the integer model bit for bit and stay within the float tolerance. "
                                    "docs/pil.md.")
     add_scenario_arguments(p)
-    p.add_argument("--out", default="hil-pil", metavar="DIR", help="output folder (default: ./hil-pil)")
+    p.add_argument("--out", default="hil-pil", type=out_dir, metavar="DIR", help="output folder (default: ./hil-pil)")
     p.add_argument("--icount", choices=("auto", "on", "off"), default="auto",
                    help="QEMU -icount shift=10 for exact instruction counts (auto: on in lockstep, off in "
                         "realtime, where the firmware's clock must follow host time)")

@@ -5,6 +5,7 @@ from firmware_model.design import COMPENSATORS
 
 import sys
 
+from hil.argtypes import finite_float, fraction, int_range, out_dir, positive_float, positive_int, priority
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args
@@ -14,18 +15,18 @@ def add_scenario_arguments(p) -> None:
     g = p.add_argument_group("scenario")
     g.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     g.add_argument("--compensator", choices=COMPENSATORS, help="BCD variant")
-    g.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
-    g.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
-    g.add_argument("--backlash-deg", type=float, help="total backlash [deg]")
-    g.add_argument("--periods", type=float, help="run length in guidance periods")
-    g.add_argument("--cycles", type=int, metavar="N", help="run exactly N control cycles (overrides --periods)")
+    g.add_argument("--T", type=finite_float, help="cross scheme: T1 = T2 [s]")
+    g.add_argument("--delta-deg", type=finite_float, help="bias displacement [deg]")
+    g.add_argument("--backlash-deg", type=finite_float, help="total backlash [deg]")
+    g.add_argument("--periods", type=positive_float, help="run length in guidance periods")
+    g.add_argument("--cycles", type=positive_int, metavar="N", help="run exactly N control cycles (overrides --periods)")
     g.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                    help="plant clock (default: lockstep)")
-    g.add_argument("--lead", type=int, default=4, metavar="K", help="stream setpoints K cycles ahead (1..7, default 4)")
-    g.add_argument("--max-miss-rate", type=float, default=1e-3, metavar="R",
+    g.add_argument("--lead", type=int_range(1, 7), default=4, metavar="K", help="stream setpoints K cycles ahead (1..7, default 4)")
+    g.add_argument("--max-miss-rate", type=fraction, default=1e-3, metavar="R",
                    help="realtime: largest deadline-miss rate that passes (default 0.001)")
     g.add_argument("--no-record", action="store_true", help="do not write the BLF/candump logs")
-    g.add_argument("--rt-priority", type=int, metavar="P",
+    g.add_argument("--rt-priority", type=priority, metavar="P",
                    help="run the plant and board SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
 
 
@@ -58,8 +59,8 @@ def add_parser(sub) -> None:
                         "bus (default, fastest), hub = python-can-remote websocket hub")
     p.add_argument("--attach", action="store_true",
                    help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
-    p.add_argument("--out", default="hil-run", metavar="DIR", help="output folder (default: ./hil-run)")
-    p.add_argument("--start-timeout", type=float, default=20.0, metavar="S",
+    p.add_argument("--out", default="hil-run", type=out_dir, metavar="DIR", help="output folder (default: ./hil-run)")
+    p.add_argument("--start-timeout", type=positive_float, default=20.0, metavar="S",
                    help="--attach: wait S seconds for the plant and board heartbeats (default 20)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -70,7 +71,13 @@ def progress_bar(desc: str):
     from tqdm import tqdm
     bar = tqdm(total=1, unit="cycle", unit_scale=True, file=sys.stderr, desc=desc, mininterval=1.0)
 
+    started: list[bool] = []
+
     def progress(done: int, total: int) -> None:
+        if not started:                      # the clock starts at the first update, not while the nodes boot
+            started.append(True)             # (1 cycle after 1 s of start-up showed an ETA of 52 h)
+            bar.reset(total=total)
+            bar.initial = max(0, done)
         bar.total = total
         bar.n = max(0, done)
         bar.refresh()

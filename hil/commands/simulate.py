@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.argtypes import finite_float, out_dir, positive_int
 from hil.sim import metrics as mx
 from hil.params import Params
 from hil.sim.loop import simulate
@@ -21,19 +22,19 @@ def add_parser(sub) -> None:
                                    "defaults (see `backlash-hil simulate --dump-params`).")
     p.add_argument("--params", metavar="TOML", help="parameter file (sections plant, controller, interface, guidance, sim)")
     p.add_argument("--compensator", choices=COMPENSATORS, help="BCD variant")
-    p.add_argument("--delta-deg", type=float, help="bias displacement [deg]")
-    p.add_argument("--T", type=float, help="cross scheme: T1 = T2 [s]")
-    p.add_argument("--T1", type=float, help="cross scheme: T1 [s]")
-    p.add_argument("--T2", type=float, help="cross scheme: T2 [s]")
-    p.add_argument("--v-f-deg", type=float, help="fade, envfade: fade width v_f [deg]")
-    p.add_argument("--T-f", type=float, help="envfade: envelope lag time constant T_f [s]")
-    p.add_argument("--backlash-deg", type=float, help="total backlash [deg]")
-    p.add_argument("--amplitude-deg", type=float, help="guidance amplitude A [deg]")
-    p.add_argument("--omega", type=float, help="guidance frequency w [rad/s]")
-    p.add_argument("--periods", type=float, help="run length in guidance periods")
-    p.add_argument("--out", default="sim-out", metavar="DIR", help="output folder (default: sim-out)")
+    p.add_argument("--delta-deg", type=finite_float, help="bias displacement [deg]")
+    p.add_argument("--T", type=finite_float, help="cross scheme: T1 = T2 [s]")
+    p.add_argument("--T1", type=finite_float, help="cross scheme: T1 [s]")
+    p.add_argument("--T2", type=finite_float, help="cross scheme: T2 [s]")
+    p.add_argument("--v-f-deg", type=finite_float, help="fade, envfade: fade width v_f [deg]")
+    p.add_argument("--T-f", type=finite_float, help="envfade: envelope lag time constant T_f [s]")
+    p.add_argument("--backlash-deg", type=finite_float, help="total backlash [deg]")
+    p.add_argument("--amplitude-deg", type=finite_float, help="guidance amplitude A [deg]")
+    p.add_argument("--omega", type=finite_float, help="guidance frequency w [rad/s]")
+    p.add_argument("--periods", type=finite_float, help="run length in guidance periods")
+    p.add_argument("--out", default="sim-out", type=out_dir, metavar="DIR", help="output folder (default: sim-out)")
     p.add_argument("--format", choices=("csv", "npz"), default="npz", help="trace file format (default: npz)")
-    p.add_argument("--decimate", type=int, default=1, metavar="K", help="write every K-th sample (default: 1)")
+    p.add_argument("--decimate", type=positive_int, default=1, metavar="K", help="write every K-th sample (default: 1)")
     p.add_argument("--dump-params", action="store_true", help="print the effective parameters as TOML and exit")
     p.add_argument("--impl", choices=("python", "c"), help="run the integer board (Python model or native C port) "
                    "in the closed loop (Python loop) instead of the compiled float reference")
@@ -66,10 +67,12 @@ def run(args) -> int:
     if args.dump_params:
         print(params.dumps(), end="")
         return 0
-    if args.decimate < 1:
-        raise ValueError(f"--decimate must be >= 1, got {args.decimate}")
     tr = simulate(params) if args.impl is None else _integer_loop(params, args.impl)
     met = mx.drive_metrics(tr)
+    bad = [k for k, v in met.items() if isinstance(v, float) and not np.isfinite(v)]
+    if bad:          # the bounds should make this impossible: never write a NaN result as if it were one
+        raise ValueError(f"the simulation diverged (non-finite {', '.join(bad)}); nothing written: the "
+                         f"parameters are outside what the model's RK4 step carries (docs/parameters.md, Bounds)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = {k: v[::args.decimate] for k, v in tr.as_columns().items()}

@@ -1,6 +1,7 @@
 """``backlash-hil vectors``: golden input/expected-output vectors of the integer board (for a C/MCU port)."""
 from __future__ import annotations
 
+from hil.argtypes import in_file, out_file
 from hil.params import Params
 
 
@@ -11,8 +12,8 @@ def add_parser(sub) -> None:
                                    "writes inputs, expected speed words, internal signals and states per step. The "
                                    "format follows the file name (.csv or .json); see docs/fixed-point.md. "
                                    "With --check FILE it replays a vectors file against the model instead.")
-    p.add_argument("--out", metavar="FILE", help="output file, .csv or .json")
-    p.add_argument("--check", metavar="FILE", help="replay FILE against the integer model; exit 1 on a mismatch")
+    p.add_argument("--out", metavar="FILE", type=out_file, help="output file, .csv or .json")
+    p.add_argument("--check", metavar="FILE", type=in_file, help="replay FILE against the integer model; exit 1 on a mismatch")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--full", action="store_true", help="long stimuli (20000 steps each) instead of 1500")
     p.add_argument("--impl", choices=("python", "c"), default="python",
@@ -26,7 +27,12 @@ def run(args) -> int:
         raise ValueError("give --out FILE (write) or --check FILE (replay)")
     if args.check:
         from firmware_model import impl
-        bad = vx.replay(vx.read(args.check), impl.get(args.impl).run_case)
+        try:
+            data = vx.read(args.check)
+        except (KeyError, IndexError, ValueError) as e:      # another model's file, a truncated or binary one
+            raise ValueError(f"{args.check} is not a vectors file of this model "
+                             f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
+        bad = vx.replay(data, impl.get(args.impl).run_case)
         for line in bad:
             print(line)
         print(f"{args.check}: {'MISMATCH' if bad else 'all cases bit-exact'}")

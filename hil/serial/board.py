@@ -141,14 +141,15 @@ class SerialBoard:
 
 def add_serial_arguments(parser) -> None:
     """The ``--serial`` options of ``backlash-hil board`` (the board command calls this)."""
+    from hil.argtypes import new_path, positive_int, serial_port
     g = parser.add_argument_group("serial board (instead of CAN)")
-    g.add_argument("--serial", metavar="URL", default=None,
+    g.add_argument("--serial", metavar="URL", default=None, type=serial_port,
                    help="serve the board over a serial port instead of CAN: 'pty' (create a pseudo-terminal "
                         "pair and print its path for `backlash-hil bridge --serial PATH`), a device "
                         "(/dev/ttyUSB0), socket://127.0.0.1:PORT, loop://")
-    g.add_argument("--serial-baud", type=int, default=None, metavar="BAUD",
+    g.add_argument("--serial-baud", type=positive_int, default=None, metavar="BAUD",
                    help="UART rate [bit/s] (default: the link budget's rate for the control period)")
-    g.add_argument("--pty-link", metavar="PATH", default=None,
+    g.add_argument("--pty-link", metavar="PATH", default=None, type=new_path,
                    help="with --serial pty: also make the pty reachable as this symlink")
 
 
