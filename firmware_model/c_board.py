@@ -44,7 +44,7 @@ _I64_MIN, _I64_MAX = -(1 << 63), (1 << 63) - 1
 class CoeffsC(C.Structure):
     """``board_coeffs_t`` (board.h)."""
     _fields_ = [("x_max_q", C.c_int64), ("version", C.c_uint32)] + \
-               [(f, C.c_int32) for f in FIELDS[1:]] + [("reserved", C.c_int32)]
+               [(f, C.c_int32) for f in FIELDS[1:]]
 
 
 class LagC(C.Structure):

@@ -15,10 +15,12 @@ from pathlib import Path
 from .board_q import BoardCoeffs, CompileReport
 from .c_build import SRC_DIR
 
-#: field order of board_coeffs_t (board.h), version and reserved apart
+#: field order of board_coeffs_t (board.h), version apart
 FIELDS = ("x_max_q", "bits", "mode", "frac", "ki_q", "ki_shift", "delta_q", "a1_q", "a1_shift", "a2_q",
-          "a2_shift", "gain_q", "gain_shift", "word_max", "enc_max", "x_to_a", "neg_delta_q")
-_MODES = {0: "BOARD_COMP_NONE", 1: "BOARD_COMP_BIAS", 2: "BOARD_COMP_CROSS"}
+          "a2_shift", "gain_q", "gain_shift", "word_max", "enc_max", "x_to_a", "neg_delta_q",
+          "vf_q", "kf_q", "kf_shift", "af_q", "af_shift")
+_MODES = {0: "BOARD_COMP_NONE", 1: "BOARD_COMP_BIAS", 2: "BOARD_COMP_CROSS", 3: "BOARD_COMP_FADE",
+          4: "BOARD_COMP_ENVFADE"}
 
 
 def coeffs_version(board_h: Path = SRC_DIR / "board.h") -> int:
@@ -47,7 +49,6 @@ def coeffs_initializer(k: BoardCoeffs, version: int | None = None) -> str:
         v = int(getattr(k, f))
         lit = _MODES.get(v, str(v)) if f == "mode" else _lit(f, v)
         lines.append(f"    .{f} = {lit},")
-    lines.append("    .reserved = 0,")
     return "{\n" + "\n".join(lines) + "\n}"
 
 

@@ -66,7 +66,7 @@ static bool coeffs_ok(const board_coeffs_t *k)
 {
     if (k->bits < 8 || k->bits > 30 || k->enc_max != (int32_t)((1u << k->bits) - 1u))
         return false;
-    if (k->mode < BOARD_COMP_NONE || k->mode > BOARD_COMP_CROSS)
+    if (k->mode < BOARD_COMP_NONE || k->mode > BOARD_COMP_ENVFADE)
         return false;
     if (k->frac < 0 || k->frac > 16 || !shift_ok(k->ki_shift) || k->x_to_a != k->ki_shift - k->frac
         || !shift_ok(k->x_to_a))
@@ -76,6 +76,9 @@ static bool coeffs_ok(const board_coeffs_t *k)
     if (k->x_max_q < 0 || k->x_max_q == INT64_MAX || rshift_rnd_q63(k->x_max_q, k->x_to_a) > INT32_MAX)
         return false;
     if (k->delta_q < 0 || k->neg_delta_q != -k->delta_q)
+        return false;
+    if (k->vf_q < 1 || k->kf_q < 0 || !shift_ok(k->kf_shift) || k->af_q < 0 || !shift_ok(k->af_shift)
+        || rshift_rnd_q63((int64_t)k->kf_q * k->vf_q, k->kf_shift) > INT32_MAX)
         return false;
     return k->word_max >= 0 && k->word_max <= INT16_MAX;
 }
@@ -116,6 +119,23 @@ static inline void bcd_bias(board_state_t *st, const board_coeffs_t *k, int32_t 
     count(&st->sat_w2, sw2);
 }
 
+/* BCD fade / envfade: a = |v| (envfade: a = envelope y1 <- y1 + af (|v| - y1)), b = rnd(kf (vf - min(a, vf)) >> SF),
+ * th1 = v + b, th2 = v + (-b).  0 <= b <= rnd(kf vf >> SF) <= INT32_MAX (coeffs_ok): no saturation in b. */
+static inline void bcd_fade(board_state_t *st, const board_coeffs_t *k, int32_t v, int32_t *w1, int32_t *w2)
+{
+    uint32_t st1, st2, sw1, sw2;
+    int32_t a = abs_q31(v);
+    if (k->mode == BOARD_COMP_ENVFADE)
+        a = lag_step_q31(&st->lag1, k->af_q, k->af_shift, a);
+    const int32_t b = (int32_t)rshift_rnd_q63((int64_t)k->kf_q * (k->vf_q - (a < k->vf_q ? a : k->vf_q)), k->kf_shift);
+    *w1 = add_mul_shift_rnd_clip(v, b, k->gain_q, k->gain_shift, k->word_max, &st->th1, &st1, &sw1);
+    *w2 = add_mul_shift_rnd_clip(v, -b, k->gain_q, k->gain_shift, k->word_max, &st->th2, &st2, &sw2);
+    count(&st->sat_th1, st1);
+    count(&st->sat_th2, st2);
+    count(&st->sat_w1, sw1);
+    count(&st->sat_w2, sw2);
+}
+
 /* BCD none: th1 = th2 = v, one word (w2 = w1, same counter). */
 static inline void bcd_none(board_state_t *st, const board_coeffs_t *k, int32_t v, int32_t *w1, int32_t *w2)
 {
@@ -149,6 +169,8 @@ void board_step(board_state_t *st, const board_coeffs_t *k, int32_t phi_c, int32
         bcd_cross(st, k, v, &o1, &o2);
     else if (k->mode == BOARD_COMP_BIAS)
         bcd_bias(st, k, v, &o1, &o2);
+    else if (k->mode >= BOARD_COMP_FADE)
+        bcd_fade(st, k, v, &o1, &o2);
     else
         bcd_none(st, k, v, &o1, &o2);
     st->theta = theta;

@@ -31,12 +31,14 @@
 #include "fixedpoint.h"
 
 /** Version stamp of the coefficient block layout; board_coeffs.h carries the value it was generated for. */
-#define BOARD_COEFFS_VERSION 0x42430001u
+#define BOARD_COEFFS_VERSION 0x42430002u
 
-/** Compensator codes (firmware_model.design COMP_NONE / COMP_BIAS / COMP_CROSS). */
+/** Compensator codes (firmware_model.design COMP_NONE / COMP_BIAS / COMP_CROSS / COMP_FADE / COMP_ENVFADE). */
 #define BOARD_COMP_NONE 0
 #define BOARD_COMP_BIAS 1
 #define BOARD_COMP_CROSS 2
+#define BOARD_COMP_FADE 3
+#define BOARD_COMP_ENVFADE 4
 
 /** board_init results. */
 #define BOARD_OK 0
@@ -45,8 +47,10 @@
 
 /** Integer coefficients and formats (BoardCoeffs).  Angle format A = counts * 2^frac.
  *  ki_q / 2^ki_shift = Ts/Ti; x_max_q in counts * 2^ki_shift; a*_q / 2^a*_shift = lag coefficients;
- *  delta_q in A; gain_q / 2^gain_shift = speed words per A LSB.  The last three are derived constants,
- *  generated too (enc_max = 2^bits - 1, x_to_a = ki_shift - frac, neg_delta_q = -delta_q). */
+ *  delta_q in A; gain_q / 2^gain_shift = speed words per A LSB.  enc_max, x_to_a, neg_delta_q are derived
+ *  constants, generated too (enc_max = 2^bits - 1, x_to_a = ki_shift - frac, neg_delta_q = -delta_q).
+ *  fade / envfade (docs/compensators.md): vf_q in A, kf_q / 2^kf_shift = delta / v_f, af_q / 2^af_shift the
+ *  envelope lag (state lag1). */
 typedef struct {
     int64_t x_max_q;        /* integrator clamp, q63 counts * 2^SX */
     uint32_t version;       /* BOARD_COEFFS_VERSION */
@@ -66,7 +70,11 @@ typedef struct {
     int32_t enc_max;
     int32_t x_to_a;
     int32_t neg_delta_q;
-    int32_t reserved;       /* 0; keeps the layout free of padding on every ABI */
+    int32_t vf_q;           /* fade width v_f in A */
+    int32_t kf_q;           /* fade slope */
+    int32_t kf_shift;       /* SF */
+    int32_t af_q;           /* envelope lag coefficient */
+    int32_t af_shift;       /* SE */
 } board_coeffs_t;
 
 /** First-order lag (LagStateQ): q63 accumulator acc = y * 2^shift, output y, two saturation counters. */
@@ -81,7 +89,7 @@ typedef struct {
 /** Everything the board keeps between samples (BoardStateQ): states, last signals, counters. */
 typedef struct {
     int64_t x_acc;          /* q63 integrator, counts * 2^SX */
-    board_lag_t lag1;       /* cross: y1 <- y1 + a1 (n - y1) */
+    board_lag_t lag1;       /* cross: y1 <- y1 + a1 (n - y1); envfade: the envelope y1 <- y1 + af (|v| - y1) */
     board_lag_t lag2;       /* cross: y2 <- y2 + a2 (p - y2) */
     int32_t theta;          /* last signals: theta [counts], v, th1, th2 [A] */
     int32_t v;
@@ -101,7 +109,7 @@ typedef struct {
 } board_state_t;
 
 /* The layouts have no padding (checked): a host tool can mirror them field by field. */
-FP_STATIC_ASSERT(sizeof(board_coeffs_t) == 80, board_coeffs_t_is_80_bytes);
+FP_STATIC_ASSERT(sizeof(board_coeffs_t) == 96, board_coeffs_t_is_96_bytes);
 FP_STATIC_ASSERT(sizeof(board_lag_t) == 24, board_lag_t_is_24_bytes);
 FP_STATIC_ASSERT(sizeof(board_state_t) == 112, board_state_t_is_112_bytes);
 

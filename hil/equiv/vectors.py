@@ -63,7 +63,8 @@ def run_case(coeffs: BoardCoeffs, c: list[int], l: list[int]) -> dict:
     return cols
 
 
-def golden_vectors(params: Params, level: str = "quick", compensators=("none", "bias", "cross")) -> dict:
+def golden_vectors(params: Params, level: str = "quick",
+                   compensators=("none", "bias", "cross", "fade", "envfade")) -> dict:
     """Vectors for each compensator of ``params`` (other design values as given)."""
     boards = []
     for comp in compensators:
