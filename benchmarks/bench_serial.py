@@ -47,45 +47,10 @@ def _turnaround(res) -> dict:
 
 def serial_procs(params: Params, n: int, out: Path):
     """hub + plant + board --serial pty + bridge as processes; the harness attached here."""
-    import signal
-    import subprocess
-    from hil.bench.harness import run_attached
-    from hil.wire.transport import make_bus, start_hub
-    out.mkdir(parents=True, exist_ok=True)
-    params.dump(out / "params.toml")
-    exe = [sys.executable, "-m", "hil.cli"]
-    tty, stats = out / "board-tty", out / "bridge.json"
-    procs = []
-    with start_hub(log_path=str(out / "hub.log")) as hub:
-        bus_opt = ["-i", "remote", "-c", hub.url]
-        common = ["--params", str(out / "params.toml"), "--runs", "1", "--idle-timeout", "60"]
-        try:
-            procs.append(subprocess.Popen(exe + ["board", "--serial", "pty", "--pty-link", str(tty), "--sync",
-                                                 *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            procs.append(subprocess.Popen(exe + ["plant", *bus_opt, *common],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            t_end = time.monotonic() + 30
-            while not tty.exists() and time.monotonic() < t_end:
-                time.sleep(0.05)
-            bridge = subprocess.Popen(exe + ["bridge", "--serial", str(tty), *bus_opt, "--stats-json", str(stats)],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            procs.append(bridge)
-            bus = make_bus(interface="remote", channel=hub.url)
-            try:
-                res = run_attached(bus, params, out, n_cycles=n, record=False, report=False, start_timeout=60)
-            finally:
-                bus.shutdown()
-            bridge.send_signal(signal.SIGINT)
-            bridge.wait(20)
-            return res, json.loads(stats.read_text())
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    try:
-                        p.wait(5)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
+    from hil.bench.runner import run_bench
+    from hil.serial.board import SerialProcesses
+    res = run_bench(params, SerialProcesses(), out, n_cycles=n, record=False, report=False)
+    return res, res.extras["bridge_stats"]
 
 
 def one(kind: str, params: Params, n: int, out: Path) -> dict:

@@ -153,16 +153,16 @@ def hil_bus(hil_config, hil_channel):
 
 
 class _FaultContext:
-    """The cycle clock and the fault wrappers of one test's buses (empty plan until a run asks)."""
+    """The cycle clock and the fault wrappers of one test's buses (they pass every frame until a run arms them)."""
 
     def __init__(self):
-        from hil.faults.campaign import CycleClock, FaultPlan
+        from hil.faults.injection import CycleClock, FaultPlan
         self.clock = CycleClock()
         self.empty = FaultPlan([])
         self.buses = {}
 
     def wrap(self, bus, role: str):
-        from hil.faults.campaign import FaultyBus
+        from hil.faults.injection import FaultyBus
         fb = FaultyBus(bus, self.empty, role, self.clock)
         self.buses[role] = fb
         return fb
@@ -174,9 +174,10 @@ def _hil_faults():
 
 
 class _NodeThread:
-    """A node's ``serve()`` in a daemon thread on its own bus; errors are kept to fail the test."""
+    """A node's ``serve()`` in a daemon thread on its own (fault-wrapped) bus; errors fail the test."""
 
     def __init__(self, make_node, cfg: HilConfig, channel: str, faults: _FaultContext, role: str):
+        from hil.bench.runner import NodeThread
         self.stop = threading.Event()
         self.bus = faults.wrap(_open(cfg, channel), role)
         try:
@@ -184,25 +185,15 @@ class _NodeThread:
         except BaseException:
             self.bus.shutdown()
             raise
-        self.error: BaseException | None = None
-        self.thread = threading.Thread(target=self._serve, daemon=True,
-                                       name=f"hil-{type(self.node).__name__}")
-        self.thread.start()
-
-    def _serve(self):
-        try:
-            self.node.serve()
-        except BaseException as e:       # reported at teardown
-            self.error = e
+        self.thread = NodeThread(self.node, name=f"hil-{type(self.node).__name__}")
 
     def close(self):
-        self.stop.set()
-        self.thread.join(10.0)
-        alive = self.thread.is_alive()
+        ended = self.thread.close(10.0)
         self.bus.shutdown()
-        if self.error is not None:
-            raise RuntimeError(f"{type(self.node).__name__} thread failed: {self.error!r}") from self.error
-        if alive:
+        if self.thread.errors:
+            e = self.thread.errors[0]
+            raise RuntimeError(f"{type(self.node).__name__} thread failed: {e!r}") from e
+        if not ended:
             raise RuntimeError(f"{type(self.node).__name__} thread did not stop within 10 s")
 
 
@@ -261,37 +252,23 @@ class Harness:
 
         ``faults``: :class:`hil.faults.campaign.Fault` list (or a ``FaultPlan``) injected into the
         plant's, board's and harness's frames during this run (cycles count from the run's
-        start); ``results["faults"]`` then holds the injection counts and the watchdogs' logs.
+        start); ``results["faults"]`` then holds the injection counts and the nodes' watchdog
+        reports in the schema of ``backlash-hil faults`` (docs/faults.md).
         Returns :class:`hil.bench.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
         raises :class:`hil.bench.harness.BenchError` if the nodes are not there.
         """
-        from hil.bench.harness import run_attached
+        from hil.bench.runner import Attached, run_bench
         params = self.scenario_params(scenario)
         self.runs += 1
         out = self.out_dir / f"run{self.runs}-{scenario}"
-        plan, babblers = self._arm(faults, seed)
-        try:
-            res = run_attached(self.bus, params, out, clock=self.config.clock, n_cycles=cycles, lead=lead,
-                               record=record, report=report, max_miss_rate=max_miss_rate,
-                               start_timeout=self.config.start_timeout)
-        finally:
-            for b in babblers:
-                b.close()
-            if self.faults is not None:
-                for fb in self.faults.buses.values():
-                    fb.set_plan(self.faults.empty)
-        if plan is not None:
-            info = {"injected": plan.report(), "seed": seed}
-            for name, node in (("plant", self.plant), ("board", self.board)):
-                if hasattr(node, "wd_log"):
-                    info[name] = {"watchdog_log": list(node.wd_log)}
-            res.results["faults"] = info
-        return res
+        topo = Attached(self.bus, plant=self.plant, board=self.board, start_timeout=self.config.start_timeout)
+        return run_bench(params, topo, out, clock=self.config.clock, n_cycles=cycles, lead=lead, record=record,
+                         report=report, max_miss_rate=max_miss_rate, hooks=self._arm(faults, seed))
 
-    def _arm(self, faults, seed):
+    def _arm(self, faults, seed) -> tuple:
         if not faults:
-            return None, []
-        from hil.faults.campaign import Babbler, FaultPlan
+            return ()
+        from hil.faults.injection import FaultArm, FaultPlan
         if self.faults is None:
             raise ValueError("this harness has no fault wrappers")
         plan = faults if isinstance(faults, FaultPlan) else FaultPlan(faults, seed=seed)
@@ -299,12 +276,8 @@ class Harness:
             if f.sender == "board" and isinstance(self.board, ExternalBoard):
                 raise ValueError(f"cannot inject {f.describe()}: the board is external (only the plant's "
                                  f"and the harness's frames can be disturbed)")
-        self.faults.clock.cycle = -1          # the plant numbers the run's cycles from 0
-        for fb in self.faults.buses.values():
-            fb.set_plan(plan)
-        babblers = [Babbler(_open(self.config, self.channel), f, plan, i, self.faults.clock).start()
-                    for i, f in enumerate(plan.faults) if f.kind == "babble"]
-        return plan, babblers
+        return (FaultArm(plan, self.faults.buses, self.faults.clock, lambda: _open(self.config, self.channel),
+                         seed),)
 
     @staticmethod
     def explain(res) -> str:

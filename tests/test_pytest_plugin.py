@@ -97,8 +97,8 @@ def test_harness_run_injects_faults(pytester):
             f = res.results["faults"]
             assert f["injected"][0]["injected"] == 30
             assert res.results["nodes"]["board"]["bad_crc"] == 30
-            assert [e for e, *_ in f["plant"]["watchdog_log"]] == ["trip", "recover"]
-            assert [e for e, *_ in f["board"]["watchdog_log"]] == ["trip", "recover"]
+            assert [e for e, *_ in f["plant"]["log"]] == ["trip", "recover"]
+            assert [e for e, *_ in f["board"]["log"]] == ["trip", "recover"]
             assert not res.passed
             again = hil_harness.run("harmonic", cycles=300)       # the wrappers pass everything again
             assert "faults" not in again.results

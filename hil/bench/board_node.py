@@ -36,12 +36,11 @@ from __future__ import annotations
 import threading
 import time
 
-import can
-
 from firmware_model.board_q import board_init, board_reset, board_step
 from firmware_model.design import compensator_code
 from firmware_model import impl as board_impl
 
+from hil.bench.node import Node
 from hil.wire import protocol as P
 from hil.equiv.boards import compile_params as compile_for   # the board's const block: one home, hil.equiv.boards
 from hil.params import Params, Watchdog
@@ -53,8 +52,9 @@ RECOVER_PERIODS = Watchdog().board_recover
 CMD_FLAG_WATCHDOG = 0x08
 
 
-class BoardNode:
+class BoardNode(Node):
     """The board behind CAN.  ``serve()`` runs until ``stop_event`` is set (or ``idle_timeout``)."""
+    HEARTBEAT = "BOARD_HEARTBEAT"
 
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
@@ -68,40 +68,30 @@ class BoardNode:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (name == "recover_periods" and v < 1):
                 raise ValueError(f"{name} must be an integer >= {0 if name == 'watchdog_periods' else 1}, "
                                  f"got {v!r}")
+        super().__init__(bus, proto, tx=["BOARD_COMMAND", "BOARD_STATUS", "BOARD_HEARTBEAT"],
+                         rx=["PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT"], stop_event=stop_event,
+                         rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs)
         self.watchdog_periods = watchdog_periods
         self.recover_periods = recover_periods
-        self.bus = bus
         self.params = params
-        self.proto = proto or P.default_protocol()
         self.sync = sync
         self.sync_timeout = float(sync_timeout)
-        self.stop_event = stop_event or threading.Event()
-        self.idle_timeout = idle_timeout
-        self.rt_priority = rt_priority
-        self.runs = runs
         self.coeffs, self.compile_report = compile_for(params)
         self.mode = compensator_code(params.controller.compensator)
         self.board = board_impl.get(impl)            # python | c (firmware_model.impl)
         self.st = self.board.board_init(self.coeffs)
-        self.tx = P.Sender(self.proto, ["BOARD_COMMAND", "BOARD_STATUS", "BOARD_HEARTBEAT"])
-        self.rx = P.Receiver(self.proto, ["PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT"])
-        self.state = P.STATE_READY
         self.slots: list[int | None] = [None] * P.TAG_MOD
         self.last_tag: int | None = None
         self.held = 0                   # the setpoint used when one is missing (counts)
         self.missing_sp = 0
         self.late_sp = 0
         self.steps = 0
-        self.runs_done = 0
         self._pending: tuple[int, int, float] | None = None   # (tag, load counts, arrival) in sync mode
-        self._host_state: int | None = None
         self._status_page = 0
-        self._t_boot = time.monotonic()
-        self._t_hb = 0.0
-        self._t_last = time.monotonic()
         self._div_bs = self.proto.divider("BOARD_STATUS")
-        self._done = False
-        self.tx_errors = 0
+        # free running: the watchdog also counts wall-clock periods (lockstep: only the plant's tags)
+        self._wd_wall = watchdog_periods * params.controller.Ts if watchdog_periods and not sync else None
+        self._poll = 0.02 if self._wd_wall is None else min(0.02, self._wd_wall / 2)
         self._wd_reset()
         self.wd_trips = 0
         self.wd_zero_cmds = 0
@@ -114,19 +104,6 @@ class BoardNode:
         self._wd_ok = 0                        # consecutive valid feedbacks while in FAULT
 
     # ------------------------------------------------------------------ frames
-    def _send(self, frame_id: int, data: bytes) -> None:
-        try:
-            self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-        except can.CanError:
-            self.tx_errors += 1           # bus-off, full queue: counted, never fatal
-
-    def _heartbeat(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if force or now - self._t_hb >= 0.1:
-            self._t_hb = now
-            up = min(int(now - self._t_boot), 0xFFFF)
-            self._send(self.proto.ID_BOARD_HB, self.tx.pack("BOARD_HEARTBEAT", self.state, up))
-
     def status_values(self, page: int) -> tuple:
         s, st, rx = P.sat_u16, self.st, self.rx.stats
         if page == 0:
@@ -156,7 +133,7 @@ class BoardNode:
         elif name == "HOST_SETPOINT":
             self._on_setpoint(nib, vals[0])
         else:
-            self._on_host(nib)
+            self.on_host_state(nib)
 
     def _on_setpoint(self, tag: int, phi_c: int) -> None:
         pend = self._pending
@@ -246,32 +223,29 @@ class BoardNode:
             self._status(self._status_page)
             self._status_page = (self._status_page + 1) % 4
 
-    def _on_host(self, state: int) -> None:
-        prev = self._host_state
-        self._host_state = state
-        if state == P.STATE_RUN and prev != P.STATE_RUN:
-            self.board.board_reset(self.st)
-            self.held = 0
-            self.missing_sp = self.late_sp = self.steps = 0
-            self.last_tag = None
-            self._pending = None
-            self._wd_reset()
-            self.wd_trips = self.wd_zero_cmds = 0
-            self.wd_log = []
-            self.state = P.STATE_RUN
-            self._heartbeat(force=True)
-        elif state == P.STATE_STOP and prev != P.STATE_STOP:
-            self.slots = [None] * P.TAG_MOD
-            self.last_tag = None
-            self._pending = None
-            self._wd_reset()
-            if self.state in (P.STATE_RUN, P.STATE_FAULT):
-                self.state = P.STATE_STOP
-                self.final_burst()
-                self.runs_done += 1
-                if self.runs is not None and self.runs_done >= self.runs:
-                    self._done = True
-            self.state = P.STATE_READY
+    def on_run_edge(self) -> None:
+        self.board.board_reset(self.st)
+        self.begin_run_counters()
+        self.held = 0
+        self.missing_sp = self.late_sp = self.steps = 0
+        self.last_tag = None
+        self._pending = None
+        self._wd_reset()
+        self.wd_trips = self.wd_zero_cmds = 0
+        self.wd_log = []
+        self.state = P.STATE_RUN
+        self._heartbeat(force=True)
+
+    def on_stop_edge(self) -> None:
+        self.slots = [None] * P.TAG_MOD
+        self.last_tag = None
+        self._pending = None
+        self._wd_reset()
+        if self.state in (P.STATE_RUN, P.STATE_FAULT):
+            self.state = P.STATE_STOP
+            self.final_burst()
+            self.end_run()
+        self.state = P.STATE_READY
 
     def final_burst(self) -> None:
         """All status pages and a heartbeat at once (end of a run, shutdown)."""
@@ -280,53 +254,35 @@ class BoardNode:
         self._heartbeat(force=True)
 
     # ------------------------------------------------------------------ serving
-    def serve(self) -> None:
-        import gc
-        from hil.wire.transport import set_rt_priority
-        set_rt_priority(self.rt_priority)
-        recv = self.bus.recv
-        on_frame = self.on_frame
-        self._heartbeat(force=True)
-        t_last = time.monotonic()
-        # free running: the watchdog also counts wall-clock periods (lockstep: only the plant's tags)
-        wd_wall = self.watchdog_periods * self.params.controller.Ts \
-            if self.watchdog_periods and not self.sync else None
-        poll = 0.02 if wd_wall is None else min(0.02, wd_wall / 2)
-        gc_was = gc.isenabled()
-        gc.collect()
-        gc.freeze()            # no collector pauses while serving: the step allocates nothing cyclic
-        gc.disable()
+    def poll_timeout(self) -> float:
+        return self._poll if self._pending is None else min(self._poll, self.sync_timeout)
+
+    def on_poll(self, now: float) -> None:
+        pend = self._pending
+        if pend is not None and now - pend[2] > self.sync_timeout:
+            self._pending = None
+            self._step(pend[0], None, pend[1], held=True)
+        if self._wd_wall is not None and self.state == P.STATE_RUN and self._wd_t is not None \
+                and now - self._wd_t > self._wd_wall:
+            self._wd_trip(f"no valid feedback for {(now - self._wd_t) * 1e3:.1f} ms "
+                          f"(> {self.watchdog_periods} Ts)")
+
+    def on_serve_end(self) -> None:
+        self.state = P.STATE_STOP
+        if self.done:
+            return              # the last run's STOP sent the final burst already
         try:
-            while not self.stop_event.is_set() and not self._done:
-                msg = recv(poll if self._pending is None else min(poll, self.sync_timeout))
-                now = time.monotonic()
-                if msg is not None:
-                    on_frame(msg)
-                    t_last = now
-                pend = self._pending
-                if pend is not None and now - pend[2] > self.sync_timeout:
-                    self._pending = None
-                    self._step(pend[0], None, pend[1], held=True)
-                if wd_wall is not None and self.state == P.STATE_RUN and self._wd_t is not None \
-                        and now - self._wd_t > wd_wall:
-                    self._wd_trip(f"no valid feedback for {(now - self._wd_t) * 1e3:.1f} ms "
-                                  f"(> {self.watchdog_periods} Ts)")
-                if now - self._t_hb >= 0.1:
-                    self._heartbeat()
-                if self.idle_timeout is not None and now - t_last > self.idle_timeout:
-                    break
-        finally:
-            if gc_was:
-                gc.enable()
-            self.state = P.STATE_STOP
-            try:
-                self.final_burst()
-            except Exception:       # the bus may be gone already at shutdown
-                pass
+            self.final_burst()
+        except Exception:       # the bus may be gone already at shutdown
+            pass
+
+    def watchdog_report(self) -> dict:
+        """The feedback watchdog of the last run (``results["faults"]["board"]``, docs/faults.md)."""
+        return {"periods": self.watchdog_periods, "recover_periods": self.recover_periods, "trips": self.wd_trips,
+                "zero_commands": self.wd_zero_cmds, "state": P.STATE_NAMES[self.state], "log": list(self.wd_log),
+                "tx_errors": self.tx_errors}
 
     def stats(self) -> dict:
         return {"steps": self.steps, "missing_sp": self.missing_sp, "late_sp": self.late_sp,
-                "rx": self.rx.stats.as_dict(), "saturation": self.st.counters(), "tx_errors": self.tx_errors,
-                "watchdog": {"periods": self.watchdog_periods, "recover_periods": self.recover_periods,
-                             "trips": self.wd_trips, "zero_commands": self.wd_zero_cmds,
-                             "state": P.STATE_NAMES[self.state], "log": list(self.wd_log)}}
+                "rx": self.rx.stats.as_dict(), "rx_lifetime": self.rx_totals(), "saturation": self.st.counters(),
+                "tx_errors": self.tx_errors, "watchdog": self.watchdog_report()}

@@ -42,16 +42,17 @@ disables it (commands are then held indefinitely, the old behaviour).
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 
 from virtual_plant import encoders
 from virtual_plant.plant import Plant
 
+from hil.bench.node import Node, gc_paused
+from hil.bench.timing import PlantTiming, _summary
 from hil.wire import protocol as P
 from hil.params import Params, Watchdog
 
@@ -79,26 +80,10 @@ class PlantCounters:
         return dict(self.__dict__)
 
 
-@dataclass
-class PlantTiming:
-    """Raw realtime timing samples [s] (perf_counter)."""
-    fb_t: list = field(default_factory=list)        # FB send times
-    lateness: list = field(default_factory=list)    # FB send time - scheduled t_k
-    turnaround: list = field(default_factory=list)  # command arrival - FB send of its cycle
-
-
-def _summary(values, scale: float = 1e6) -> dict:
-    """min/mean/p99/max of ``values`` times ``scale`` (default: s -> us); empty -> NaNs."""
-    if not values:
-        return {"n": 0, "min": math.nan, "mean": math.nan, "p99": math.nan, "max": math.nan}
-    v = sorted(values)
-    n = len(v)
-    p99 = v[min(n - 1, int(math.ceil(0.99 * n)) - 1)]
-    return {"n": n, "min": v[0] * scale, "mean": sum(v) / n * scale, "p99": p99 * scale, "max": v[-1] * scale}
-
-
-class PlantNode:
+class PlantNode(Node):
     """The plant behind CAN.  ``serve()`` runs until ``stop_event`` is set or ``runs`` runs are done."""
+    HEARTBEAT = "PLANT_HEARTBEAT"
+    ACTIVE_ON_FRAME = False          # idle_timeout: time without a run
 
     def __init__(self, bus, params: Params, clock: str = "lockstep", *, status_every: int | None = None,
                  cmd_timeout: float = 1.0, cmd_deadline: float | None = None, autostart: bool = False,
@@ -113,16 +98,17 @@ class PlantNode:
         for name, v, lo in (("watchdog_periods", watchdog_periods, 0), ("recover_periods", recover_periods, 1)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
+        super().__init__(bus, proto, tx=["PLANT_FEEDBACK", "PLANT_MOTOR", "PLANT_STATUS", "PLANT_DIAG",
+                                         "PLANT_HEARTBEAT"], rx=["BOARD_COMMAND", "HOST_HEARTBEAT"],
+                         stop_event=stop_event, rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs)
         self.watchdog_periods = watchdog_periods
         self.recover_periods = recover_periods
         self.amp_disabled = False
         self.wd_log: list[tuple[str, int, str]] = []     # (event, cycle k, reason)
-        if clock not in CLOCKS:
-            raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
-        self.bus = bus
         self.params = params
         self.clock = clock
-        self.proto = proto or P.default_protocol()
         self.Ts = params.controller.Ts
         self.status_every = int(status_every or self.proto.divider("PLANT_STATUS"))
         if self.status_every < 1:
@@ -133,23 +119,11 @@ class PlantNode:
             raise ValueError(f"cmd_deadline must be in (0, Ts], got {self.cmd_deadline!r}")
         self.autostart = autostart
         self.max_cycles = max_cycles
-        self.runs = runs
         self.spin_s = spin_s
-        self.stop_event = stop_event or threading.Event()
-        self.idle_timeout = idle_timeout
-        self.rt_priority = rt_priority
-        self.state = P.STATE_READY
-        self.runs_done = 0
-        self.tx = P.Sender(self.proto, ["PLANT_FEEDBACK", "PLANT_MOTOR", "PLANT_STATUS", "PLANT_DIAG",
-                                        "PLANT_HEARTBEAT"])
-        self.rx = P.Receiver(self.proto, ["BOARD_COMMAND", "HOST_HEARTBEAT"])
         self.counters = PlantCounters()
         self.timing = PlantTiming()
-        self._host_state: int | None = None
         self._stop_run = False
-        self._start_run = False
-        self._t_boot = time.monotonic()
-        self._t_hb = 0.0
+        self._start_run = autostart
         self._diag_page = 0
         # wire scaling of the status fields, read from the DBC
         db = self.proto.db
@@ -164,21 +138,8 @@ class PlantNode:
         self.u_lim = 0.999 * self.plant.params.voltage_limit_V
 
     # ------------------------------------------------------------------ frames
-    def _send(self, frame_id: int, data: bytes) -> None:
-        self._send_msg(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
-
-    def _send_msg(self, msg) -> None:
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.counters.tx_errors += 1      # bus-off, full queue: counted, never fatal
-
-    def _heartbeat(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if force or now - self._t_hb >= 0.1:
-            self._t_hb = now
-            up = min(int(now - self._t_boot), 0xFFFF)
-            self._send(self.proto.ID_PLANT_HB, self.tx.pack("PLANT_HEARTBEAT", self.state, up))
+    def count_tx_error(self) -> None:
+        self.counters.tx_errors += 1      # per run, with the other counters
 
     def _diag(self, page: int) -> None:
         st, c = self.rx.stats, self.counters
@@ -209,133 +170,72 @@ class PlantNode:
                 if back and idx >= 0:
                     self.timing.turnaround.append(time.perf_counter() - self.timing.fb_t[idx])
             return None
-        # HOST_HEARTBEAT
-        prev = self._host_state
-        self._host_state = nib
-        if nib == P.STATE_RUN and prev != P.STATE_RUN and self.state != P.STATE_RUN:
-            self._start_run = True
-        elif nib == P.STATE_STOP and self.state in (P.STATE_RUN, P.STATE_FAULT):
-            self._stop_run = True
+        self.on_host_state(nib)          # HOST_HEARTBEAT
         return None
+
+    def on_run_edge(self) -> None:
+        if self.state != P.STATE_RUN:
+            self._start_run = True
+
+    def on_stop_edge(self) -> None:
+        if self.state in (P.STATE_RUN, P.STATE_FAULT):
+            self._stop_run = True
 
     # ------------------------------------------------------------------ serving
     def serve(self) -> None:
-        """Wait for runs (host RUN or autostart) and run them until stopped."""
-        from hil.wire.transport import set_rt_priority
-        set_rt_priority(self.rt_priority)
-        recv = self.bus.recv
-        t_idle = time.monotonic()
-        self._heartbeat(force=True)
-        if self.autostart:
-            self._start_run = True
-        while not self.stop_event.is_set():
-            if self._start_run:
-                self._start_run = False
-                self.run()
-                t_idle = time.monotonic()
-                if self.runs is not None and self.runs_done >= self.runs:
-                    break
-                continue
-            msg = recv(0.05)
-            if msg is not None:
-                self._handle(msg, None)
-            self._heartbeat()
-            if self.idle_timeout is not None and time.monotonic() - t_idle > self.idle_timeout:
-                break
+        """Wait for runs (host RUN, or at once with ``autostart``) and run them until stopped."""
+        self._start_run = self._start_run or self.autostart
+        super().serve()
+
+    def on_frame(self, msg) -> None:
+        self._handle(msg, None)
+
+    def on_poll(self, now: float) -> None:
+        if self._start_run:
+            self._start_run = False
+            self.run()
+            self._t_active = time.monotonic()
 
     def run(self) -> None:
         """One run from rest: cycles until host STOP, ``max_cycles`` or ``stop_event``."""
-        import gc
-        gc_was = gc.isenabled()
-        gc.collect()
-        gc.freeze()            # the imports' objects out of reach of the collector,
-        gc.disable()           # and no collector pauses during the run (nothing cyclic is allocated)
-        self.plant.reset()
-        self.counters = PlantCounters()
-        self.timing = PlantTiming()
-        self.amp_disabled = False
-        self.wd_log = []
-        self._stop_run = False
-        self.state = P.STATE_RUN
-        self._heartbeat(force=True)
-        try:
-            if self.clock == "lockstep":
-                self._loop(realtime=False)
-            else:
-                self._loop(realtime=True)
-        finally:
-            self.state = P.STATE_STOP
-            for page in (0, 1, 2):
-                self._diag(page)
+        with gc_paused():       # no collector pauses during the run (nothing cyclic is allocated)
+            self.plant.reset()
+            self.begin_run_counters()
+            self.counters = PlantCounters()
+            self.timing = PlantTiming()
+            self.amp_disabled = False
+            self.wd_log = []
+            self._stop_run = False
+            self.state = P.STATE_RUN
             self._heartbeat(force=True)
-            self.state = P.STATE_READY
-            self.runs_done += 1
-            if gc_was:
-                gc.enable()
+            try:
+                self._loop(realtime=self.clock == "realtime")
+            finally:
+                self.state = P.STATE_STOP
+                for page in (0, 1, 2):
+                    self._diag(page)
+                self._heartbeat(force=True)
+                self.state = P.STATE_READY
+                self.end_run()
 
     def _loop(self, realtime: bool) -> None:
-        proto, tx, bus = self.proto, self.tx, self.bus
-        plant = self.plant
-        Msg = can.Message
-        send = self._send_msg
-        recv = bus.recv
+        plant, cnt, tim = self.plant, self.counters, self.timing
         pc = time.perf_counter
-        ID_FB, ID_PM, ID_PS = proto.ID_FEEDBACK, proto.ID_MOTOR, proto.ID_STATUS
-        div_pm = proto.divider("PLANT_MOTOR")
-        div_pd = proto.divider("PLANT_DIAG")
-        se = self.status_every
-        bits, mcounts, lsb = self.bits, self.motor_counts, self.word_lsb
-        abs_counts, inc_counts = encoders.absolute_counts, encoders.incremental_counts
-        Ts = self.Ts
-        cnt, tim = self.counters, self.timing
-        fb_t, lateness, turnaround = tim.fb_t, tim.lateness, tim.turnaround
-        stop_ev = self.stop_event
-        max_cycles = self.max_cycles
+        Ts, lsb, se = self.Ts, self.word_lsb, self.status_every
+        div_pd = self.proto.divider("PLANT_DIAG")
+        stop_ev, max_cycles = self.stop_event, self.max_cycles
         w1 = w2 = 0.0                 # held command [rad/s]
-        wd_n, wd_r = self.watchdog_periods, self.recover_periods
-        wd_miss = wd_ok = 0           # consecutive cycles without / with a valid command
-        snap = None
+        self._wd_miss = self._wd_ok = 0   # consecutive cycles without / with a valid command
+        self._snap = None
         s = plant.sample()
         k = 0
         t0 = pc() + Ts
-        while True:
-            if self._stop_run or stop_ev.is_set() or (max_cycles is not None and k >= max_cycles):
-                break
-            tag = k & 0xF
+        while not (self._stop_run or stop_ev.is_set() or (max_cycles is not None and k >= max_cycles)):
+            t_k = None
             if realtime:
-                t_k = t0 + k * Ts
-                now = pc()
-                if now - t_k > 10 * Ts:       # hopelessly behind: restart the schedule
-                    cnt.reanchor += 1
-                    t0 = now - k * Ts
-                    t_k = now
-                self._wait_until(t_k)
-            # 1. feedback (state at t_k)
-            send(Msg(arbitration_id=ID_FB, is_extended_id=False,
-                     data=tx.pack("PLANT_FEEDBACK", tag, abs_counts(s.phi_load, bits))))
-            t_fb = pc()
-            if realtime:
-                fb_t.append(t_fb)
-                lateness.append(t_fb - t_k)
-                deadline = t_k + self.cmd_deadline
-            else:
-                deadline = t_fb + self.cmd_timeout
-            if k % div_pm == 0:
-                send(Msg(arbitration_id=ID_PM, is_extended_id=False,
-                         data=tx.pack("PLANT_MOTOR", tag, P.wrap24(inc_counts(s.phi_m1, mcounts)),
-                                      P.wrap24(inc_counts(s.phi_m2, mcounts)))))
-            # 2. wait for the command of this cycle
-            cmd = None
-            while True:
-                remaining = deadline - pc()
-                if remaining <= 0:
-                    break
-                msg = recv(remaining)
-                if msg is None:
-                    break
-                cmd = self._handle(msg, tag)
-                if cmd is not None or self._stop_run or stop_ev.is_set():
-                    break
+                t0, t_k = self._schedule(t0, k)
+            t_fb, deadline = self._send_feedback(k, s, t_k)
+            cmd = self._await_command(k & 0xF, deadline)
             missing = cmd is None
             if missing and (self._stop_run or stop_ev.is_set()):
                 break                      # the run ends here: not a missed command
@@ -344,32 +244,14 @@ class PlantNode:
                 cnt.deadline_miss += 1
             else:
                 if realtime:
-                    turnaround.append(pc() - t_fb)
+                    tim.turnaround.append(pc() - t_fb)
                 w1 = cmd[0] * lsb
                 w2 = cmd[1] * lsb
-            if wd_n:
-                if missing:
-                    wd_miss += 1
-                    wd_ok = 0
-                else:
-                    wd_ok += 1
-                    wd_miss = 0
-                if not self.amp_disabled:
-                    if wd_miss >= wd_n:
-                        self._wd_event(True, k, f"{wd_miss} cycles without a valid command")
-                elif wd_ok >= wd_r:
-                    self._wd_event(False, k, f"{wd_ok} valid commands")
-                if self.amp_disabled:
-                    w1 = w2 = 0.0
-                    cnt.wd_off_cycles += 1
+            if self.watchdog_periods:
+                w1, w2 = self._watchdog(missing, k, w1, w2)
             # 3. status (snapshot of t_k with the command applied, as hil.sim.loop.run_loop records it)
             if k % se == 0:
-                page = (k // se) % 3
-                if page == 0:
-                    plant.hold(w1, w2)
-                    snap = (plant.sample(), k, int(missing) | (2 if self.amp_disabled else 0))
-                if snap is not None:
-                    send(Msg(arbitration_id=ID_PS, is_extended_id=False, data=self._status(page, snap)))
+                self._send_status_page(k, (k // se) % 3, w1, w2, missing)
             if k % div_pd == 0:
                 self._diag(self._diag_page)
                 self._diag_page = (self._diag_page + 1) % 3
@@ -378,11 +260,82 @@ class PlantNode:
             s = plant.step(w1, w2)
             k += 1
             cnt.cycles = k
-            if realtime:
-                if pc() > t0 + k * Ts:
-                    cnt.overrun += 1
-                    if not missing:
-                        cnt.deadline_miss += 1
+            if realtime and pc() > t0 + k * Ts:
+                cnt.overrun += 1
+                if not missing:
+                    cnt.deadline_miss += 1
+
+    def _schedule(self, t0: float, k: int) -> tuple[float, float]:
+        """Realtime: the start t_k of cycle k (restarting the schedule when hopelessly behind); wait for it."""
+        Ts = self.Ts
+        t_k = t0 + k * Ts
+        now = time.perf_counter()
+        if now - t_k > 10 * Ts:
+            self.counters.reanchor += 1
+            t0 = now - k * Ts
+            t_k = now
+        self._wait_until(t_k)
+        return t0, t_k
+
+    def _send_feedback(self, k: int, s, t_k: float | None) -> tuple[float, float]:
+        """1. PLANT_FEEDBACK (state at t_k) and, on its divider, PLANT_MOTOR; returns (send time, deadline)."""
+        tag, tx, proto = k & 0xF, self.tx, self.proto
+        self._send_msg(can.Message(arbitration_id=proto.ID_FEEDBACK, is_extended_id=False,
+                                   data=tx.pack("PLANT_FEEDBACK", tag,
+                                                encoders.absolute_counts(s.phi_load, self.bits))))
+        t_fb = time.perf_counter()
+        if t_k is not None:
+            self.timing.fb_t.append(t_fb)
+            self.timing.lateness.append(t_fb - t_k)
+            deadline = t_k + self.cmd_deadline
+        else:
+            deadline = t_fb + self.cmd_timeout
+        if k % proto.divider("PLANT_MOTOR") == 0:
+            inc, mc = encoders.incremental_counts, self.motor_counts
+            self._send_msg(can.Message(arbitration_id=proto.ID_MOTOR, is_extended_id=False,
+                                       data=tx.pack("PLANT_MOTOR", tag, P.wrap24(inc(s.phi_m1, mc)),
+                                                    P.wrap24(inc(s.phi_m2, mc)))))
+        return t_fb, deadline
+
+    def _await_command(self, tag: int, deadline: float):
+        """2. The command of this cycle, or None when ``deadline`` (perf_counter) passes or the run ends."""
+        pc, recv, stop_ev = time.perf_counter, self.bus.recv, self.stop_event
+        while True:
+            remaining = deadline - pc()
+            if remaining <= 0:
+                return None
+            msg = recv(remaining)
+            if msg is None:
+                return None
+            cmd = self._handle(msg, tag)
+            if cmd is not None or self._stop_run or stop_ev.is_set():
+                return cmd
+
+    def _watchdog(self, missing: bool, k: int, w1: float, w2: float) -> tuple[float, float]:
+        """The command watchdog (module doc); returns the speed references to apply (and hold)."""
+        if missing:
+            self._wd_miss += 1
+            self._wd_ok = 0
+        else:
+            self._wd_ok += 1
+            self._wd_miss = 0
+        if not self.amp_disabled:
+            if self._wd_miss >= self.watchdog_periods:
+                self._wd_event(True, k, f"{self._wd_miss} cycles without a valid command")
+        elif self._wd_ok >= self.recover_periods:
+            self._wd_event(False, k, f"{self._wd_ok} valid commands")
+        if self.amp_disabled:
+            self.counters.wd_off_cycles += 1
+            return 0.0, 0.0
+        return w1, w2
+
+    def _send_status_page(self, k: int, page: int, w1: float, w2: float, missing: bool) -> None:
+        if page == 0:
+            self.plant.hold(w1, w2)
+            self._snap = (self.plant.sample(), k, int(missing) | (2 if self.amp_disabled else 0))
+        if self._snap is not None:
+            self._send_msg(can.Message(arbitration_id=self.proto.ID_STATUS, is_extended_id=False,
+                                       data=self._status(page, self._snap)))
 
     def _wd_event(self, trip: bool, k: int, reason: str) -> None:
         self.amp_disabled = trip
@@ -450,6 +403,12 @@ class PlantNode:
         return self.tx.pack("PLANT_STATUS", page, *vals)
 
     # ------------------------------------------------------------------ reporting
+    def watchdog_report(self) -> dict:
+        """The command watchdog of the last run (``results["faults"]["plant"]``, docs/faults.md)."""
+        c = self.counters
+        return {"periods": self.watchdog_periods, "recover_periods": self.recover_periods, "trips": c.wd_trips,
+                "off_cycles": c.wd_off_cycles, "log": list(self.wd_log), "tx_errors": c.tx_errors}
+
     def timing_stats(self) -> dict:
         """Counters and realtime timing summaries (us) of the last run."""
         tim = self.timing
@@ -459,8 +418,7 @@ class PlantNode:
         n = max(c.cycles, 1)
         return {
             "clock": self.clock, "Ts": Ts, "counters": c.as_dict(), "rx": self.rx.stats.as_dict(),
-            "watchdog": {"periods": self.watchdog_periods, "recover_periods": self.recover_periods,
-                         "trips": c.wd_trips, "off_cycles": c.wd_off_cycles, "log": list(self.wd_log)},
+            "rx_lifetime": self.rx_totals(), "watchdog": self.watchdog_report(),
             "deadline_miss_rate": c.deadline_miss / n,
             "period_jitter_us": _summary(intervals),
             "period_jitter_abs_us": _summary([abs(x) for x in intervals]),

@@ -87,6 +87,19 @@ def write_report(res: dict, out_dir: str | Path, plots: bool = True) -> dict:
     return files
 
 
+def write_error_report(exc: BaseException, params, clock: str, out_dir: str | Path) -> dict:
+    """A run that ended in an error still leaves report.json (``pass`` false, ``error``) and summary.txt."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    err = f"{type(exc).__name__}: {exc}"
+    doc = {"pass": False, "clock": clock, "error": err, "checks": [
+        {"name": "run completed", "ok": False, "detail": err}], "params": params.to_dict()}
+    files = {"json": out / "report.json", "summary": out / "summary.txt"}
+    files["json"].write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    files["summary"].write_text(f"backlash-hil bench run: FAIL (ended in an error)\n  {err}\n")
+    return files
+
+
 def plot(res: dict, path: Path) -> bool:
     """Guidance/load/error, gear torques, speed words vs float reference; False if nothing to plot."""
     tr = res.get("_trace")

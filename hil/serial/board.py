@@ -19,7 +19,9 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 
+from hil.bench.runner import Started, Topology
 from hil.params import Params
 from hil.serial.bridge import ROLE_BOARD, PtyPort, SerialBus, default_baud, open_port
 
@@ -194,108 +196,136 @@ def run_from_args(args, params: Params, stop_event: threading.Event | None = Non
 # ============================================================================ the whole chain in one process
 
 
+class SerialChain(Topology):
+    """plant node -> CAN -> bridge -> UART (pty) -> board -> UART -> bridge -> CAN -> plant.
+
+    Plant, host and bridge share a python-can ``virtual`` bus; the board node serves the master
+    side of a pty (in a thread, or ``board_process=True``: as its own process, ``python -m
+    hil.serial.board``, as a real board would be: no shared GIL), the bridge opens its slave.
+    ``during(board, bridge)`` (optional) runs in a thread alongside the run (fault scenarios:
+    pause, reset, hang up).  ``switch_interval`` [s]: the interpreter's thread switch interval.
+    ``started.extras`` gets ``bridge`` (the :class:`hil.serial.bridge.Bridge`) and ``board_stats``.
+    """
+
+    def __init__(self, *, board_process: bool = False, baudrate: int | None = None, silence_s: float = 0.05,
+                 status_every: int | None = None, plant_kwargs: dict | None = None, during=None,
+                 switch_interval: float = 5e-4):
+        if board_process and during is not None:
+            raise ValueError("fault scenarios (during=...) need the board in this process (board_process=False)")
+        self.board_process, self.baudrate, self.silence_s = board_process, baudrate, silence_s
+        self.status_every, self.plant_kwargs, self.during = status_every, dict(plant_kwargs or {}), during
+        self.switch_interval = switch_interval
+
+    def _board(self, s: Started, params: Params, clock: str, out_dir) -> tuple[str, int]:
+        """Start the board (thread or process); its stats land in ``s.extras["board_stats"]`` at the end."""
+        if self.board_process:
+            proc, peer, baud = _spawn_board(params, out_dir, clock, self.baudrate)
+            s.stack.callback(lambda: s.extras.__setitem__("board_stats", _end_board(proc)))
+            return peer, baud
+        board = SerialBoard("pty", params, baudrate=self.baudrate, pty_link=str(out_dir / "board-tty"),
+                            sync=(clock == "lockstep"), runs=1)
+        s.board = board
+
+        def _close():
+            s.extras["board_stats"] = board.stats()
+            board.close()
+        s.stack.callback(_close)
+        return board.peer_path, board.baudrate
+
+    def start(self, s: Started, params: Params, clock: str, out_dir) -> None:
+        import can
+        from hil.bench.plant_node import PlantNode
+        from hil.bench.runner import NodeThread, switch_interval
+        from hil.serial.bridge import Bridge
+        channel = f"backlash-hil-serial-{os.getpid()}-{time.monotonic_ns()}"
+        buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]   # plant, host, bridge
+        for b in buses:
+            s.stack.callback(b.shutdown)
+        peer, baud = self._board(s, params, clock, out_dir)
+        link = SerialBus(peer, role="host", baudrate=baud, reconnect_s=0.02, wait=True)
+        s.stack.callback(link.shutdown)
+        s.stack.enter_context(switch_interval(self.switch_interval))
+        bridge = s.extras["bridge"] = Bridge(buses[2], link, silence_s=self.silence_s)
+        s.plant = PlantNode(buses[0], params, clock, status_every=self.status_every, runs=1,
+                            **self.plant_kwargs)
+        bridge.start()
+        s.stack.callback(bridge.stop)
+        if isinstance(s.board, SerialBoard):
+            s.board.start()
+            s.stack.callback(s.board.stop)
+        threads = [NodeThread(s.plant, s.errors)]
+        if self.during is not None:
+            t = threading.Thread(target=self.during, args=(s.board, bridge), name="during", daemon=True)
+            t.start()
+            s.stack.callback(t.join, 5.0)
+        s.stack.callback(lambda: [t.close() for t in threads])
+        s.host_bus = buses[1]
+        s.plant_stats = s.plant.timing_stats
+
+
+class SerialProcesses(Topology):
+    """The user's serial set-up as processes: a python-can-remote hub, ``backlash-hil board --serial pty``,
+    ``backlash-hil plant`` and ``backlash-hil bridge`` (each with its own interpreter); the host attaches
+    to the hub here.  ``started.extras["bridge_stats"]``: the bridge's ``--stats-json`` at the end."""
+    start_timeout = 60.0
+
+    def start(self, s: Started, params: Params, clock: str, out_dir) -> None:
+        import json
+        import signal
+        import subprocess
+        import sys
+        from hil.bench.runner import child_popen, end_process
+        from hil.wire.transport import make_bus, start_hub
+        params.dump(out_dir / "params.toml")
+        hub = start_hub(log_path=str(out_dir / "hub.log"))
+        s.stack.callback(hub.close)
+        exe = [sys.executable, "-m", "hil.cli"]
+        tty, stats = out_dir / "board-tty", out_dir / "bridge.json"
+        bus_opt = ["-i", "remote", "-c", hub.url]
+        common = ["--params", str(out_dir / "params.toml"), "--runs", "1", "--idle-timeout", "60"]
+        quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for cmd in (["board", "--serial", "pty", "--pty-link", str(tty)] + (["--sync"] if clock == "lockstep" else [])
+                    + common, ["plant", *bus_opt, "--clock", clock, *common]):
+            s.stack.callback(end_process, child_popen(exe + cmd, **quiet))
+        t_end = time.monotonic() + 30
+        while not tty.exists() and time.monotonic() < t_end:
+            time.sleep(0.05)
+        bridge = child_popen(exe + ["bridge", "--serial", str(tty), *bus_opt, "--stats-json", str(stats)], **quiet)
+
+        def _end_bridge():
+            bridge.send_signal(signal.SIGINT)          # stop: the final statistics
+            end_process(bridge, wait=20.0)
+            s.extras["bridge_stats"] = json.loads(stats.read_text()) if stats.is_file() else None
+        s.stack.callback(_end_bridge)
+        s.host_bus = make_bus(interface="remote", channel=hub.url)
+        s.stack.callback(s.host_bus.shutdown)
+
+
 def run_serial_in_process(params: Params, out_dir=".", *, clock: str = "lockstep", n_cycles: int | None = None,
                           lead: int = 4, record: bool = False, report: bool = False, baudrate: int | None = None,
                           status_every: int | None = None, silence_s: float = 0.05, plant_kwargs: dict | None = None,
                           during=None, max_miss_rate: float = 1e-3, board_process: bool = False,
                           switch_interval: float = 5e-4):
-    """plant node -> CAN -> bridge -> UART (pty) -> board -> UART -> bridge -> CAN -> plant, in threads.
-
-    The same run as :func:`hil.bench.harness.run_in_process` except that the board
-    sits behind the serial link: plant, host and bridge share a python-can
-    ``virtual`` bus; the board node serves the master side of a pty, the
-    bridge opens its slave.  ``during(board, bridge)`` (optional) runs in a
-    thread alongside the run (fault scenarios: pause, reset, hang up).
-    ``board_process=True`` runs the emulator as its own process
-    (``python -m hil.serial.board``), as a real board would be: no shared GIL.
-    ``switch_interval`` [s]: the interpreter's thread switch interval during
-    the run (the same 0.5 ms as :func:`hil.bench.harness.run_in_process` by default).
+    """The bench with the board behind the serial link (:class:`SerialChain`), one call of
+    :func:`hil.bench.runner.run_bench`: the same run as :func:`hil.bench.harness.run_in_process`
+    except for the board's transport.
 
     Returns ``(BenchResult, bridge report dict, board stats dict)``.
     """
-    import sys
-    import time as _time
-    from pathlib import Path as _Path
-
-    import can
-
-    from hil.bench.harness import BenchResult, Host, analyze
-    from hil.bench.plant_node import PlantNode
-    from hil.wire.recorder import Recorder
-    from hil.serial.bridge import Bridge
-
-    out_dir = _Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if board_process and during is not None:
-        raise ValueError("fault scenarios (during=...) need the board in this process (board_process=False)")
-    channel = f"backlash-hil-serial-{os.getpid()}-{_time.monotonic_ns()}"
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]   # plant, host, bridge
-    recorder = Recorder(out_dir / "bus") if record else None
-    node_stop = threading.Event()
-    board = proc = None
-    if board_process:
-        proc, peer, baud = _spawn_board(params, out_dir, clock, baudrate)
-    else:
-        board = SerialBoard("pty", params, baudrate=baudrate, pty_link=str(out_dir / "board-tty"),
-                            sync=(clock == "lockstep"), runs=1)
-        peer, baud = board.peer_path, board.baudrate
-    link = SerialBus(peer, role="host", baudrate=baud, reconnect_s=0.02, wait=True)
-    bridge = Bridge(buses[2], link, silence_s=silence_s)
-    plant = PlantNode(buses[0], params, clock, status_every=status_every, runs=1, stop_event=node_stop,
-                      **(plant_kwargs or {}))
-    errors: list[BaseException] = []
-
-    def _serve():
-        try:
-            plant.serve()
-        except BaseException as e:      # surfaced below, never swallowed
-            errors.append(e)
-    threads = [threading.Thread(target=_serve, name="PlantNode", daemon=True)]
-    if during is not None:
-        threads.append(threading.Thread(target=during, args=(board, bridge), name="during", daemon=True))
-    old_si = sys.getswitchinterval()
-    sys.setswitchinterval(switch_interval)
-    board_stats: dict = {}
-    try:
-        bridge.start()
-        if board is not None:
-            board.start()
-        for t in threads:
-            t.start()
-        host = Host(buses[1], params, n_cycles, recorder=recorder, lead=lead)
-        rec = host.run()
-    finally:
-        node_stop.set()
-        for t in threads:
-            t.join(5.0)
-        if board is not None:
-            board.stop()
-        else:
-            board_stats = _end_board(proc)
-        bridge.stop()
-        sys.setswitchinterval(old_si)
-        link.shutdown()
-        if board is not None:
-            board_stats = board.stats()
-            board.close()
-        for b in buses:
-            b.shutdown()
-        if recorder is not None:
-            recorder.stop()
-    if errors:
-        raise errors[0]
-    res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
-    files = dict(recorder.paths) if recorder is not None else {}
-    if report:
-        from hil.bench.report import write_report
-        files.update(write_report(res, out_dir))
-    return BenchResult(res, rec, {k: str(v) for k, v in files.items()}), bridge.report(), board_stats
+    from hil.bench.runner import run_bench
+    topo = SerialChain(board_process=board_process, baudrate=baudrate, silence_s=silence_s,
+                       status_every=status_every, plant_kwargs=plant_kwargs, during=during,
+                       switch_interval=switch_interval)
+    res = run_bench(params, topo, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record, report=report,
+                    max_miss_rate=max_miss_rate)
+    return res, res.extras["bridge"].report(), res.extras.get("board_stats", {})
 
 
 def _spawn_board(params: Params, out_dir, clock: str, baudrate: int | None):
     """Start ``python -m hil.serial.board --serial pty`` and wait for the pty path it prints."""
     import subprocess
     import sys
+    from hil.bench.runner import child_popen
     params_path = out_dir / "board-params.toml"
     params.dump(params_path)
     link = out_dir / "board-tty"
@@ -305,7 +335,7 @@ def _spawn_board(params: Params, out_dir, clock: str, baudrate: int | None):
         cmd.append("--sync")
     if baudrate:
         cmd += ["--serial-baud", str(baudrate)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = child_popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if not line.startswith("board: serial"):
         proc.kill()

@@ -1,0 +1,264 @@
+"""Analysis of one run: the shadows, the drive metrics, the bus timing, the counters and the verdict.
+
+:func:`analyze` turns a :class:`hil.bench.host.HostRecord` into results: the cycle-by-cycle check
+of the board's commands against the integer model (exact) and the float reference
+(equivalence tolerance), both replayed by :func:`hil.equiv.replay.replay` on exactly the
+inputs the board received (the load counts of the feedback a command answers, the setpoint
+streamed for that cycle or, when the command says the board held it, the previous one; a
+watchdog zero command is replayed as the documented frozen step), drive metrics from the
+``PLANT_STATUS`` snapshots, bus-observed timing, every node's error counters, and the
+verdict (criteria: docs/hil-bench.md).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.bench.host import HostRecord
+from hil.bench.timing import _summary
+from hil.params import Params
+from hil.sim.loop import SIGNALS, Trace
+from hil.wire import protocol as P
+
+__all__ = ["analyze", "bus_timing", "node_counters", "shadow_check", "status_trace", "RX_ERRORS"]
+
+#: CMD_Flags bit 3: the board's watchdog zero command (the controller did not step)
+CMD_FLAG_WATCHDOG = 0x08
+RX_ERRORS = ("bad_dlc", "bad_crc", "stale", "skipped", "unknown_id")
+
+
+def _signed_counts(c: int, bits: int) -> int:
+    half = 1 << (bits - 1)
+    return c - (1 << bits) if c >= half else c
+
+
+def board_inputs(rec: HostRecord) -> dict:
+    """What the board received for each command it sent, in order (duplicates and commands without a
+    recorded feedback left out): cycles, setpoints, load counts, watchdog flags and the words."""
+    cc, sps, fb = rec.setpoints, rec.sp_streamed, rec.fb
+    held = 0
+    out = {"k": [], "phi_c": [], "phi_l": [], "frozen": [], "w1": [], "w2": [],
+           "unverifiable": 0, "setpoint_held": 0, "watchdog_zero": 0, "gaps": 0, "last_k": -1}
+    last_k = -1
+    for (k, w1, w2, flags, _ts) in rec.cmd:
+        if k <= last_k:
+            continue                      # duplicate (cannot happen on a reliable bus; counted by rx)
+        if k != last_k + 1:
+            out["gaps"] += k - last_k - 1
+        last_k = k
+        f = fb.get(k)
+        if f is None:
+            out["unverifiable"] += 1
+            continue
+        frozen = bool(flags & CMD_FLAG_WATCHDOG)
+        if frozen:
+            phi_c = held                  # the board did not step: its held setpoint is unchanged
+            out["watchdog_zero"] += 1
+        elif flags & P.CMD_FLAG_SP_HELD:
+            phi_c = held
+            out["setpoint_held"] += 1
+        else:
+            phi_c = sps[k] if k in sps else (cc[k] if k < len(cc) else held)
+            held = phi_c
+        for key, v in (("k", k), ("phi_c", phi_c), ("phi_l", f[0]), ("frozen", frozen), ("w1", w1), ("w2", w2)):
+            out[key].append(v)
+    out["last_k"] = last_k
+    return out
+
+
+def _float_check(kk, board: dict, ref: dict, spec: dict) -> dict:
+    """Per sample and channel: |board - reference| against tol = max(abs_tol, rel_tol |ref|) words."""
+    viol, worst, dev_max, first = 0, 0.0, 0.0, None
+    for name in ("w1", "w2"):
+        b_, f_ = board[name], ref[name]
+        if len(b_) == 0:
+            continue
+        dev = np.abs(b_ - f_)
+        ratio = dev / spec[name].of(f_)
+        bad = ratio > 1.0
+        viol += int(np.sum(bad))
+        worst = max(worst, float(ratio.max()))
+        dev_max = max(dev_max, float(dev.max()))
+        if bad.any():
+            j = int(np.argmax(bad))
+            cand = {"cycle": int(kk[j]), "channel": name, "board": float(b_[j]), "reference": float(f_[j]),
+                    "tolerance": float(spec[name].of(f_[j:j + 1])[0])}
+            if first is None or cand["cycle"] < first["cycle"]:
+                first = cand
+    return {"float_dev_words_max": dev_max, "float_worst_ratio": worst, "float_violations": viol,
+            "first_float_violation": first}
+
+
+def shadow_check(rec: HostRecord, params: Params) -> dict:
+    """Replay the integer model and the float reference on the inputs the board received.
+
+    The integer model must reproduce the board's words exactly.  The float reference
+    (fed the load count unwrapped with the board's theta, :func:`hil.equiv.replay.replay`) is
+    judged per sample and channel against the equivalence tolerance specification
+    :func:`hil.equiv.equivalence.tolerance_spec` (tol = max(abs_tol, rel_tol |ref|) words).
+    Watchdog zero commands (``CMD_FLAG_WATCHDOG``) are replayed as the board documents them: no
+    step (the controller state frozen), both words zero.
+    """
+    from hil.equiv.boards import compile_params
+    from hil.equiv.tolerance import tolerance_spec
+    from hil.equiv.replay import replay
+    coeffs, report = compile_params(params)
+    inp = board_inputs(rec)
+    rp = replay(params, inp["phi_c"], inp["phi_l"], frozen=inp["frozen"], coeffs=coeffs)
+    kk = np.asarray(inp["k"], dtype=np.int64)
+    board = {"w1": np.asarray(inp["w1"], dtype=float), "w2": np.asarray(inp["w2"], dtype=float)}
+    wlsb = params.speed_word_lsb
+    ref = {"w1": rp.reference[:, 0] / wlsb, "w2": rp.reference[:, 1] / wlsb}
+    bad = np.nonzero((rp.integer[:, 0] != board["w1"]) | (rp.integer[:, 1] != board["w2"]))[0]
+    first_mismatch = None
+    if len(bad):
+        j = int(bad[0])
+        first_mismatch = {"cycle": int(kk[j]), "board": [int(board["w1"][j]), int(board["w2"][j])],
+                          "integer_model": [int(rp.integer[j, 0]), int(rp.integer[j, 1])]}
+    c_max = int(max((abs(c) for c in rec.setpoints), default=0))
+    spec = tolerance_spec(coeffs, report, max(rec.n_cycles, 1), c_max)
+    out = {
+        "commands": len(rec.cmd), "checked": len(kk), "expected": rec.n_cycles,
+        "missing_commands": max(0, rec.n_cycles - (inp["last_k"] + 1)) + inp["gaps"],
+        "unverifiable": inp["unverifiable"], "setpoint_held": inp["setpoint_held"],
+        "watchdog_zero": inp["watchdog_zero"],
+        "integer_exact_mismatches": int(len(bad)), "first_mismatch": first_mismatch,
+        "float_tolerance": {n: {"abs_tol": spec[n].abs_tol, "rel_tol": spec[n].rel_tol} for n in ("w1", "w2")},
+    }
+    out.update(_float_check(kk, board, ref, spec))
+    out["_series"] = {"k": kk, "w1": board["w1"], "w2": board["w2"], "r1": ref["w1"] * wlsb, "r2": ref["w2"] * wlsb}
+    return out
+
+
+def status_trace(rec: HostRecord, params: Params) -> Trace | None:
+    """A :class:`hil.sim.loop.Trace` at the snapshot cycles, from the PLANT_STATUS frames."""
+    if len(rec.status) < 4:
+        return None
+    db = P.default_protocol().db.get_message_by_name("PLANT_STATUS")
+    sc = {s.name: s.scale for s in db.signals}
+    bits = params.interface.load_encoder_bits
+    lsb = params.interface.load_lsb_rad
+    wl = params.speed_word_lsb
+    cmd_by_k = {}
+    held_w = (0, 0)
+    for (k, w1, w2, _f, _t) in rec.cmd:
+        cmd_by_k[k] = (w1, w2)
+    rows = []
+    for snap in rec.status:
+        k = snap[0]
+        f = rec.fb.get(k)
+        if f is None or k >= rec.n_cycles:
+            continue
+        w = cmd_by_k.get(k, held_w)
+        held_w = w
+        rows.append((k, rec.setpoints[k] * lsb, _signed_counts(f[0], bits) * lsb, snap[5] * sc["PS_WLoad"],
+                     math.nan, math.nan, snap[1] * sc["PS_I1"], snap[2] * sc["PS_I2"],
+                     snap[3] * sc["PS_U1"], snap[4] * sc["PS_U2"], snap[6] * sc["PS_TauG1"],
+                     snap[7] * sc["PS_TauG2"], w[0] * wl, w[1] * wl, snap[8]))
+    if len(rows) < 4:
+        return None
+    a = np.asarray(rows, dtype=float)
+    data = {name: a[:, j + 1] for j, name in enumerate(SIGNALS)}
+    tr = Trace(params=params, t=a[:, 0] * params.controller.Ts, data=data)
+    tr.faults = a[:, -1].astype(int)
+    return tr
+
+
+def bus_timing(rec: HostRecord, params: Params) -> dict:
+    """Timing as the host observed it on the bus (frame timestamps)."""
+    Ts = params.controller.Ts
+    ks = sorted(k for k in rec.fb if k < rec.n_cycles)
+    t_fb = [rec.fb[k][1] for k in ks]
+    intervals = [b - a - Ts for a, b in zip(t_fb, t_fb[1:])]
+    turn = []
+    for (k, _w1, _w2, _f, ts) in rec.cmd:
+        f = rec.fb.get(k)
+        if f is not None:
+            turn.append(ts - f[1])
+    dur = (t_fb[-1] - t_fb[0]) if len(t_fb) > 1 else math.nan
+    return {"cycles_seen": len(ks), "duration_s": dur,
+            "cycles_per_s": (len(ks) - 1) / dur if dur and dur > 0 else math.nan,
+            "period_jitter_us": _summary(intervals), "turnaround_us": _summary(turn)}
+
+
+def node_counters(rec: HostRecord) -> dict:
+    """Final counters of the plant and board from their diagnostic frames."""
+    pd, bs = rec.plant_diag, rec.board_status
+    plant = {}
+    if 0 in pd:
+        plant.update(bad_dlc=pd[0][0], bad_crc=pd[0][1], stale=pd[0][2])
+    if 1 in pd:
+        plant.update(skipped=pd[1][0], unknown_id=pd[1][1], late_cmd=pd[1][2])
+    if 2 in pd:
+        plant.update(missing_cmd=pd[2][0], deadline_miss=pd[2][1],
+                     clock="realtime" if pd[2][2] == P.CLOCK_REALTIME else "lockstep")
+    board = {}
+    if 0 in bs:
+        board.update(mode=bs[0][0], sat_w1=bs[0][2], sat_w2=bs[0][3])
+    if 1 in bs:
+        board.update(bad_dlc=bs[1][0], bad_crc=bs[1][1], stale=bs[1][2])
+    if 2 in bs:
+        board.update(skipped=bs[2][0], unknown_id=bs[2][1], missing_sp=bs[2][2])
+    if 3 in bs:
+        board.update(late_sp=bs[3][0], sat_x=bs[3][1], steps=bs[3][2])
+    return {"plant": plant, "board": board, "host": dict(rec.rx)}
+
+
+
+
+
+
+def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: float, tr) -> list[dict]:
+    """The verdict's checks, each with the detail that names its cause."""
+    n = rec.n_cycles
+    checks = []
+
+    def check(name: str, ok: bool | None, detail: str) -> None:
+        checks.append({"name": name, "ok": ok, "detail": detail})
+    check("run completed", rec.aborted is None and sh["checked"] + sh["unverifiable"] > 0,
+          rec.aborted or f"{len(rec.fb)} feedback and {sh['commands']} command frames")
+    miss = sh["missing_commands"] + sh["unverifiable"]
+    if clock == "lockstep":
+        check("every cycle answered", miss == 0, f"{miss} of {n} cycles without a verifiable command")
+    else:
+        rate = (nodes["plant"].get("deadline_miss", 0) / n) if n else 0.0
+        check("deadline-miss rate", rate <= max_miss_rate,
+              f"{rate:.2e} (limit {max_miss_rate:.0e}); {miss} cycles without a verifiable command")
+    wd = f"; {sh['watchdog_zero']} watchdog zero commands replayed frozen" if sh["watchdog_zero"] else ""
+    check("board == integer model (bit-exact)", sh["integer_exact_mismatches"] == 0 and sh["checked"] > 0,
+          f"{sh['integer_exact_mismatches']} mismatches in {sh['checked']} commands{wd}"
+          + (f", first {sh['first_mismatch']}" if sh["first_mismatch"] else ""))
+    tol = sh["float_tolerance"]
+    check("board ~ float reference (hil.equiv.equivalence tolerance)", sh["float_violations"] == 0 and sh["checked"] > 0,
+          f"{sh['float_violations']} violations; max deviation {sh['float_dev_words_max']:.3f} words, "
+          f"worst ratio to tolerance {sh['float_worst_ratio']:.3f} (w1 abs_tol {tol['w1']['abs_tol']:.3f} words)"
+          + (f", first {sh['first_float_violation']}" if sh["first_float_violation"] else ""))
+    errs = {node: {e: c.get(e, 0) for e in RX_ERRORS if c.get(e, 0)} for node, c in nodes.items()}
+    check("no bad frames on the bus", not any(errs.values()),
+          "none" if not any(errs.values()) else f"{errs}")
+    check("drive metrics computed", tr is not None, f"{len(tr.t) if tr is not None else 0} status snapshots")
+    return checks
+
+
+def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_miss_rate: float = 1e-3,
+            plant_stats: dict | None = None) -> dict:
+    """Results and verdict of one run (see docs/hil-bench.md for the criteria)."""
+    from hil.sim.metrics import drive_metrics
+    sh = shadow_check(rec, params)
+    series = sh.pop("_series")
+    nodes = node_counters(rec)
+    tr = status_trace(rec, params)
+    checks = _checks(rec, sh, nodes, clock, max_miss_rate, tr)
+    res = {
+        "pass": all(c["ok"] is not False for c in checks), "clock": clock, "n_cycles": rec.n_cycles,
+        "checks": checks, "shadow": sh, "nodes": nodes, "bus_timing": bus_timing(rec, params),
+        "plant_timing": plant_stats, "metrics": drive_metrics(tr) if tr is not None else None,
+        "bus_load": P.bus_load(Ts=params.controller.Ts).as_dict(),
+        "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
+        "cycle_reanchors": [list(r) for r in rec.reanchors],
+        "params": params.to_dict(),
+    }
+    res["_series"] = series
+    res["_trace"] = tr
+    return res

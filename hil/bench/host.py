@@ -1,0 +1,368 @@
+"""The harness's node: it streams the guidance, sends RUN/STOP, records every frame and files what it sees.
+
+:class:`Host` waits for the plant and board heartbeats, primes ``lead`` setpoints, sends
+the heartbeat RUN, then streams ``HOST_SETPOINT`` frames ``lead`` cycles ahead of the plant
+while it records every frame (its own too) and files what it needs into a
+:class:`HostRecord`: feedback and commands under their cycle, the ``PLANT_STATUS``
+snapshots, the final diagnostics.  Cycle indices are unwrapped from the 4-bit tags:
+feedback on the feedback sequence, commands on the feedback count (a command answers a
+feedback already seen, or the next one when it overtakes it), so a silence of the board
+longer than 16 periods (a board bus-off) does not file its commands under the wrong cycle;
+a silence of the plant is re-anchored on the 16-bit ``PS_Cycle`` (:meth:`Host._reanchor`).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from hil.bench.node import Node, gc_paused
+from hil.params import Params
+from hil.sim.loop import guidance_angles, guidance_counts, n_steps_for
+from hil.wire import protocol as P
+from hil.wire.recorder import Recorder
+
+__all__ = ["BenchError", "Host", "HostRecord"]
+
+
+class BenchError(RuntimeError):
+    """The run could not be carried out (no nodes on the bus, the bus stalled, ...)."""
+
+
+@dataclass
+class HostRecord:
+    """What the host saw during one run.
+
+    Cycle indices k are unwrapped from the 4-bit tags and re-anchored on the 16-bit
+    ``PS_Cycle`` of ``PLANT_STATUS`` page 0 (see :meth:`Host._reanchor`).
+    """
+    n_cycles: int
+    setpoints: list                                  # phi_c counts streamed, index k
+    fb: dict = field(default_factory=dict)           # k -> (load counts, bus timestamp)
+    cmd: list = field(default_factory=list)          # (k, w1, w2, flags, bus timestamp)
+    status: list = field(default_factory=list)       # (k_snap, i1, i2, u1, u2, w_load, tau1, tau2, faults)
+    plant_diag: dict = field(default_factory=dict)   # page -> values (latest)
+    board_status: dict = field(default_factory=dict)
+    rx: dict = field(default_factory=dict)           # the host's own receive counters
+    frames: int = 0
+    t_start: float = math.nan
+    t_end: float = math.nan
+    aborted: str | None = None
+    sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
+    plant_state: int | None = None
+    board_state: int | None = None
+    # cycles whose streamed setpoint is not the guidance's: after a re-anchor, the setpoints streamed
+    # under the lost count (k -> counts the board received for cycle k)
+    sp_streamed: dict = field(default_factory=dict)
+    reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
+
+
+class Host(Node):
+    """The harness's node.  ``run()`` performs one run of ``n_cycles`` cycles and returns the record."""
+    HEARTBEAT = "HOST_HEARTBEAT"
+
+    def __init__(self, bus, params: Params, n_cycles: int | None = None, *, recorder: Recorder | None = None,
+                 lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
+                 start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
+                 guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None,
+                 progress=None):
+        if not 1 <= lead <= 7:
+            raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
+        super().__init__(bus, proto, tx=["HOST_SETPOINT", "HOST_HEARTBEAT"],
+                         rx=["PLANT_FEEDBACK", "BOARD_COMMAND", "PLANT_STATUS", "PLANT_DIAG", "BOARD_STATUS",
+                             "PLANT_HEARTBEAT", "BOARD_HEARTBEAT"], stop_event=stop_event)
+        self.clock = clock
+        self.progress = progress          # progress(cycles_done, n_cycles), about once a second
+        self.poll_s = poll_s
+        self.params = params
+        self.n = int(n_cycles if n_cycles is not None else
+                     (len(guidance) if guidance is not None else n_steps_for(params)))
+        if self.n < 1:
+            raise ValueError(f"n_cycles must be >= 1, got {self.n}")
+        self.recorder = recorder
+        self.lead = lead
+        self.start_timeout = start_timeout
+        self.stall_timeout = stall_timeout
+        self.end_timeout = end_timeout
+        phi = guidance_angles(params, self.n) if guidance is None else np.asarray(guidance, dtype=float)
+        if phi.shape != (self.n,):
+            raise ValueError(f"guidance must have shape ({self.n},), got {phi.shape}")
+        self.cc = [int(c) for c in guidance_counts(phi, params.interface.load_encoder_bits)]
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, fid: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
+        self._send_msg(msg)
+        if self.recorder is not None:
+            self.recorder(msg)
+
+    def _setpoint(self, k: int) -> None:
+        self._send(self.proto.ID_SETPOINT, self.tx.pack("HOST_SETPOINT", k & 0xF, self.cc[k]))
+
+    def _stream_to(self, target: int) -> None:
+        """Send the setpoints up to cycle ``target`` - 1 (at most the last one)."""
+        target = min(target, self.n)
+        while self._sp_next < target:
+            self._setpoint(self._sp_next)
+            self._sp_next += 1
+
+    # ------------------------------------------------------------------ the run
+    def wait_for_nodes(self, rec: HostRecord) -> None:
+        """Record frames until both a plant and a board heartbeat have been seen."""
+        seen = set()
+        t_end = time.monotonic() + self.start_timeout
+        while seen != {"PLANT_HEARTBEAT", "BOARD_HEARTBEAT"}:
+            if self.stop_event.is_set():
+                raise BenchError("stopped while waiting for the plant and board")
+            if time.monotonic() > t_end:
+                missing = {"PLANT_HEARTBEAT", "BOARD_HEARTBEAT"} - seen
+                raise BenchError(f"no {' and no '.join(sorted(n.split('_')[0].lower() for n in missing))} "
+                                 f"heartbeat on the bus within {self.start_timeout:g} s")
+            self._heartbeat()
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            if self.recorder is not None:
+                self.recorder(msg)
+            r = self.rx.feed(msg)
+            if r is not None and r[0] in ("PLANT_HEARTBEAT", "BOARD_HEARTBEAT"):
+                seen.add(r[0])
+
+    def run(self) -> HostRecord:
+        """One run (see the module doc); the garbage collector is paused meanwhile (the record only grows)."""
+        with gc_paused(freeze=False):
+            try:
+                return self._run()
+            except BaseException:
+                self._abandon()
+                raise
+
+    def _abandon(self) -> None:
+        """The run ends in an error: say STOP, then READY, so that attached nodes are not left mid-run."""
+        if self.state != P.STATE_RUN:
+            return
+        for state in (P.STATE_STOP, P.STATE_READY):
+            self.state = state
+            try:
+                self._heartbeat(force=True)
+            except Exception:        # the bus may be gone: nothing more to do
+                pass
+
+    def _begin(self, rec: HostRecord) -> None:
+        """A fresh run: prime the setpoint stream, RUN."""
+        self._k_fb = -1
+        self._last_cmd_k = -1
+        # re-anchoring on PS_Cycle: the feedback cycles filed since the last PS_Cycle that agreed,
+        # and the first command filed since then
+        self._since: list = []
+        self._cmd_i0 = 0
+        self._snap = None
+        self._sp_next = 0
+        self._stream_to(self.lead)
+        self.state = P.STATE_RUN
+        self._heartbeat(force=True)
+        rec.t_start = time.time()
+
+    def _next_frame(self):
+        poll_s, recv = self.poll_s, self.bus.recv
+        if not poll_s:
+            return recv(0.05)
+        # batch mode (threads of one process): drain what is there, then nap, instead of waking
+        # for every frame and competing for the GIL with the plant and the board
+        msg = recv(0.0)
+        if msg is None:
+            time.sleep(poll_s)
+            msg = recv(0.0)
+            if msg is None:
+                msg = recv(0.05)
+        return msg
+
+    def _run(self) -> HostRecord:
+        rec = HostRecord(n_cycles=self.n, setpoints=self.cc)
+        self.wait_for_nodes(rec)
+        self._begin(rec)
+        proto = self.proto
+        handlers = {proto.ID_FEEDBACK: self._on_feedback, proto.ID_COMMAND: self._on_command,
+                    proto.ID_STATUS: self._on_status, proto.ID_DIAG: self._on_final,
+                    proto.ID_BOARD_STATUS: self._on_final, proto.ID_PLANT_HB: self._on_final,
+                    proto.ID_BOARD_HB: self._on_final}
+        feed, recorder, stop_ev = self.rx.feed, self.recorder, self.stop_event
+        id_fb = proto.ID_FEEDBACK
+        lockstep_stamps = recorder is not None and getattr(recorder, "stamps", None) is not None \
+            and recorder.stamps.mode == "lockstep"
+        t_last = t_prog = time.monotonic()
+        while True:
+            msg = self._next_frame()
+            now = time.monotonic()
+            if msg is None:
+                if now - t_last > self.stall_timeout:
+                    rec.aborted = f"bus stalled: no frame for {self.stall_timeout:g} s at cycle {self._k_fb}"
+                    break
+                self._heartbeat()
+                if stop_ev.is_set():
+                    rec.aborted = "interrupted"
+                    break
+                continue
+            t_last = now
+            rec.frames += 1
+            r = feed(msg)
+            if recorder is not None:
+                if lockstep_stamps and r is not None and msg.arbitration_id == id_fb:
+                    recorder.new_cycle(self._fb_cycle(r[1]))     # this feedback opens its cycle
+                recorder(msg)
+            if r is not None and handlers[msg.arbitration_id](rec, r[0], r[1], r[2], msg):
+                break
+            if now - self._t_hb >= 0.1:
+                self._heartbeat()
+                if self.progress is not None and now - t_prog >= 1.0:
+                    self.progress(self._k_fb + 1, self.n)
+                    t_prog = now
+            if stop_ev.is_set():
+                rec.aborted = "interrupted"
+                break
+        rec.t_end = time.time()
+        if lockstep_stamps:
+            recorder.new_cycle(self.n)          # STOP and the final diagnostics: after the last cycle
+        if self.progress is not None:
+            self.progress(min(self._k_fb + 1, self.n), self.n)
+        self.finish(rec)
+        return rec
+
+    def _fb_cycle(self, tag: int) -> int:
+        """The cycle of a feedback with this tag: the next one after the last, modulo 16."""
+        k_fb = self._k_fb
+        return tag if k_fb < 0 else k_fb + (((tag - k_fb) & 0xF) or 16)
+
+    def _on_feedback(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
+        self._k_fb = k_fb = self._fb_cycle(nib)
+        rec.fb[k_fb] = (vals[0], msg.timestamp)
+        since = self._since
+        since.append(k_fb)
+        if len(since) > 512:      # no PS_Cycle for long (status frames lost): keep the recent past
+            del since[:256]
+        if self.clock == "realtime":
+            # the plant runs on without us: never stream a setpoint for a cycle it has probably
+            # passed (a tag 9..15 cycles behind the board would alias to 'ahead'); the board holds
+            # the last one instead and says so in its command, which the shadow follows
+            k_est = k_fb + int((time.time() - msg.timestamp) / self.params.controller.Ts)
+            if self._sp_next <= k_est:
+                rec.sp_skipped += k_est + 1 - self._sp_next
+                self._sp_next = k_est + 1
+        self._stream_to(k_fb + 1 + self.lead)
+        n = self.n
+        return k_fb >= n or (self._last_cmd_k >= n - 1 and k_fb >= n - 1)
+
+    def _on_command(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
+        # the board answers feedback frames in order, one command each; a command answers a feedback the
+        # host has seen, or the next one (it may overtake its feedback on python-can's virtual bus, which
+        # puts a frame into each queue in turn): the latest cycle <= k_fb + 1 with this tag.  Unwrapping
+        # on the command sequence alone would alias after a board silence of more than 15 periods.
+        last, k_fb = self._last_cmd_k, self._k_fb
+        k = last + (((nib - last) & 0xF) or 16)
+        if k_fb >= 0:
+            k_tag = k_fb + 1 - ((k_fb + 1 - nib) & 0xF)
+            if k_tag > last:
+                k = k_tag
+        rec.cmd.append((k, vals[0], vals[1], vals[2], msg.timestamp))
+        self._last_cmd_k = k
+        return k >= self.n - 1 and k_fb >= self.n - 1
+
+    def _on_status(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
+        snap = self._snap
+        if nib == 0:
+            k_fb = self._k_fb
+            ref = k_fb if k_fb >= 0 else 0
+            d = (vals[2] - ref) & 0xFFFF
+            ks = ref + (d - 0x10000 if d >= 0x8000 else d)
+            self._snap = [ks, vals[0], vals[1]]
+            if k_fb >= 0:
+                lost = ((ks - k_fb) >> 4) << 4 if ks - k_fb >= 16 else 0
+                if lost:
+                    self._last_cmd_k = self._reanchor(rec, self._since, self._cmd_i0, lost, self._last_cmd_k,
+                                                      self._sp_next, ks)
+                    self._k_fb = k_fb + lost
+                    self._sp_next += lost
+                self._since = [self._k_fb]
+                self._cmd_i0 = len(rec.cmd)
+        elif snap is not None and nib == 1 and len(snap) == 3:
+            snap += vals
+        elif snap is not None and nib == 2 and len(snap) == 6:
+            snap += vals
+            rec.status.append(tuple(snap))
+            self._snap = None
+        else:
+            self._snap = None          # a page was lost: drop the incomplete snapshot
+        return False
+
+    def _on_final(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
+        """Diagnostic pages and the nodes' heartbeats (also what :meth:`finish` collects)."""
+        if name == "PLANT_DIAG":
+            rec.plant_diag[nib] = vals
+        elif name == "BOARD_STATUS":
+            rec.board_status[nib] = vals
+        elif name == "PLANT_HEARTBEAT":
+            rec.plant_state = nib
+        elif name == "BOARD_HEARTBEAT":
+            rec.board_state = nib
+        return False
+
+    def _reanchor(self, rec: HostRecord, since: list, cmd_i0: int, lost: int, last_cmd_k: int,
+                  sp_next: int, ks: int) -> int:
+        """The plant's ``PS_Cycle`` says the count is ``lost`` (a multiple of 16) cycles behind: move.
+
+        A 4-bit tag cannot tell a silence of more than 15 periods from a shorter one: the
+        count then lags the plant's by a multiple of 16 from the first frame after the
+        silence on.  That frame is the one after the longest (bus timestamp) pause among the
+        feedback frames filed since the last ``PS_Cycle`` that agreed (``since``, in filing
+        order).  From it on, feedback, commands and the setpoints streamed are moved
+        ``lost`` cycles later: the board used the setpoint the host streamed under the tag of
+        its cycle, so cycle k + lost got the guidance of k (``rec.sp_streamed``).  Returns the
+        corrected command count.
+        """
+        fb, cmd = rec.fb, rec.cmd
+        g = since[0] if since else 0
+        if len(since) >= 2:
+            best = -math.inf
+            for a, b in zip(since, since[1:]):
+                dt = fb[b][1] - fb[a][1] if a in fb and b in fb else 0.0
+                if dt > best:
+                    best, g = dt, b
+        for k in sorted((k for k in since if k >= g and k in fb), reverse=True):
+            fb[k + lost] = fb.pop(k)
+        for i in range(cmd_i0, len(cmd)):
+            c = cmd[i]
+            if c[0] >= g:
+                cmd[i] = (c[0] + lost,) + c[1:]
+        sps = rec.sp_streamed
+        cc = self.cc
+        for h in range(sp_next - 1, g - 1, -1):
+            sps[h + lost] = sps.pop(h, cc[h])
+        rec.reanchors.append((g, lost, ks))
+        return last_cmd_k + lost if last_cmd_k >= g else last_cmd_k
+
+    def finish(self, rec: HostRecord) -> None:
+        """STOP, then collect the final diagnostics until both nodes report STOP (or ``end_timeout``)."""
+        self.state = P.STATE_STOP
+        self._heartbeat(force=True)
+        rec.plant_state = rec.board_state = None
+        t_end = time.monotonic() + self.end_timeout
+        # both nodes send their final diagnostics, then a STOP heartbeat (frames of one sender stay in order)
+        while time.monotonic() < t_end:
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            if self.recorder is not None:
+                self.recorder(msg)
+            r = self.rx.feed(msg)
+            if r is None:
+                continue
+            self._on_final(rec, *r, msg)
+            if rec.plant_state == P.STATE_STOP and rec.board_state == P.STATE_STOP:
+                break
+        rec.rx = self.rx.stats.as_dict()
+        self.state = P.STATE_READY
+        self._heartbeat(force=True)

@@ -1,0 +1,173 @@
+"""The node base of the bench: what the plant, the board and the host have in common.
+
+:class:`Node` sends frames with error counting (a send the bus refuses, e.g. bus-off,
+is counted in ``tx_errors``, never fatal), sends its heartbeat every 100 ms, serves
+frames in a loop under an optional SCHED_FIFO priority with the garbage collector
+paused (:func:`gc_paused`), and turns the host heartbeat into RUN and STOP edges
+(:meth:`Node.on_run_edge`, :meth:`Node.on_stop_edge`).  Receive counters are per run:
+:meth:`Node.begin_run_counters` (called on every run start) folds the last run's counts
+into :attr:`Node.rx_lifetime` and starts from zero, so a bad frame in one run does not
+fail the next one against the same long-lived node (issue 13 item 2).
+
+A subclass names its heartbeat (``HEARTBEAT``) and implements :meth:`Node.on_frame` and,
+if it needs to act between frames, :meth:`Node.on_poll`.
+"""
+from __future__ import annotations
+
+import contextlib
+import gc
+import threading
+import time
+from typing import Iterator
+
+import can
+
+from hil.wire import protocol as P
+
+__all__ = ["Node", "gc_paused"]
+
+#: heartbeat period [s] of every node (the DBC's cycle time of the *_HEARTBEAT frames)
+HEARTBEAT_S = 0.1
+
+
+@contextlib.contextmanager
+def gc_paused(freeze: bool = True) -> Iterator[None]:
+    """No collector pauses inside: collect (and freeze, moving today's objects out of its reach), disable;
+    re-enable on exit if it was enabled.  Nested use is harmless."""
+    was = gc.isenabled()
+    if freeze:
+        gc.collect()
+        gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+class Node:
+    """A bench node on ``bus`` (anything with python-can's ``send``/``recv``/``shutdown``).
+
+    ``HEARTBEAT``: the name of the node's heartbeat message in the DBC.  ``state`` is the
+    node state sent in it (``hil.wire.protocol.STATE_*``).
+    """
+    HEARTBEAT = ""
+    #: whether any frame counts as activity for ``idle_timeout`` (the plant counts only runs)
+    ACTIVE_ON_FRAME = True
+
+    def __init__(self, bus, proto: P.Protocol | None, *, tx: list[str], rx: list[str],
+                 stop_event: threading.Event | None = None, rt_priority: int | None = None,
+                 idle_timeout: float | None = None, runs: int | None = None):
+        self.bus = bus
+        self.proto = proto or P.default_protocol()
+        self.tx = P.Sender(self.proto, tx)
+        self.rx = P.Receiver(self.proto, rx)
+        self.rx_lifetime = P.RxStats()          # counts of the finished runs (and before the first)
+        self.stop_event = stop_event or threading.Event()
+        self.rt_priority = rt_priority
+        self.idle_timeout = idle_timeout
+        self.runs = runs
+        self.runs_done = 0
+        self.state = P.STATE_READY
+        self.tx_errors = 0
+        self._host_state: int | None = None
+        self._t_boot = self._t_active = time.monotonic()
+        self._t_hb = 0.0
+        self._hb_id = self.proto.spec(self.HEARTBEAT).frame_id if self.HEARTBEAT else None
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, frame_id: int, data: bytes) -> None:
+        self._send_msg(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+
+    def _send_msg(self, msg) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.count_tx_error()          # bus-off, full queue: counted, never fatal
+
+    def count_tx_error(self) -> None:
+        self.tx_errors += 1
+
+    def _heartbeat(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._t_hb >= HEARTBEAT_S:
+            self._t_hb = now
+            up = min(int(now - self._t_boot), 0xFFFF)
+            self._send(self._hb_id, self.tx.pack(self.HEARTBEAT, self.state, up))
+
+    # ------------------------------------------------------------------ run control
+    def on_host_state(self, state: int) -> None:
+        """A valid host heartbeat: call the RUN / STOP edge handlers on a change of the host's state."""
+        prev = self._host_state
+        self._host_state = state
+        if state == P.STATE_RUN and prev != P.STATE_RUN:
+            self.on_run_edge()
+        elif state == P.STATE_STOP and prev != P.STATE_STOP:
+            self.on_stop_edge()
+
+    def on_run_edge(self) -> None:
+        """The host went to RUN."""
+
+    def on_stop_edge(self) -> None:
+        """The host went to STOP."""
+
+    def begin_run_counters(self) -> None:
+        """Per-run receive counters: fold the current ones into :attr:`rx_lifetime`, start from zero."""
+        cur, life = self.rx.stats, self.rx_lifetime
+        for name in cur.as_dict():
+            setattr(life, name, getattr(life, name) + getattr(cur, name))
+        self.rx.stats = P.RxStats()
+
+    def rx_totals(self) -> dict:
+        """Lifetime receive counters (every run and the idle time between) of this node."""
+        cur = self.rx.stats.as_dict()
+        return {k: v + cur[k] for k, v in self.rx_lifetime.as_dict().items()}
+
+    def end_run(self) -> None:
+        """Count a finished run; the last one of ``runs`` ends :meth:`serve`."""
+        self.runs_done += 1
+
+    @property
+    def done(self) -> bool:
+        """The last of ``runs`` runs is over."""
+        return self.runs is not None and self.runs_done >= self.runs
+
+    # ------------------------------------------------------------------ serving
+    def poll_timeout(self) -> float:
+        return 0.05
+
+    def on_frame(self, msg) -> None:
+        raise NotImplementedError
+
+    def on_poll(self, now: float) -> None:
+        """Called after every receive (a frame or a timeout); ``now`` is time.monotonic()."""
+
+    def on_serve_end(self) -> None:
+        """Called once when :meth:`serve` returns (the bus may be gone already)."""
+
+    def serve(self) -> None:
+        """Serve frames until ``stop_event``, the last of ``runs`` runs, or ``idle_timeout`` without a frame."""
+        from hil.wire.transport import set_rt_priority
+        set_rt_priority(self.rt_priority)
+        recv = self.bus.recv
+        on_frame = self.on_frame
+        self._heartbeat(force=True)
+        self._t_active = time.monotonic()
+        active_on_frame = self.ACTIVE_ON_FRAME
+        try:
+            with gc_paused():
+                while not self.stop_event.is_set() and not self.done:
+                    msg = recv(self.poll_timeout())
+                    now = time.monotonic()
+                    if msg is not None:
+                        on_frame(msg)
+                        if active_on_frame:
+                            self._t_active = now
+                    self.on_poll(now)
+                    if now - self._t_hb >= HEARTBEAT_S:
+                        self._heartbeat()
+                    if self.idle_timeout is not None and time.monotonic() - self._t_active > self.idle_timeout:
+                        break
+        finally:
+            self.on_serve_end()
