@@ -5,6 +5,7 @@ import sys
 
 from tqdm import tqdm
 
+from hil.argtypes import out_dir
 from hil.params import Params
 
 
@@ -20,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--compensator", action="append", choices=tuple(GRIDS), metavar="NAME",
                    help=f"scheme to tune, repeatable (one of {', '.join(GRIDS)}; default: all)")
     p.add_argument("--params", metavar="TOML", help="base parameter file (default: built-in defaults)")
-    p.add_argument("--out", default="tune-out", metavar="DIR", help="output folder (default: tune-out)")
+    p.add_argument("--out", default="tune-out", type=out_dir, metavar="DIR", help="output folder (default: tune-out)")
     p.add_argument("--quick", action="store_true", help="two designs per scheme (a smoke run)")
     p.add_argument("--no-figure", action="store_true", help="skip fronts.png")
     p.set_defaults(func=run)
