@@ -206,3 +206,16 @@ def test_first_progress_update_shows_no_absurd_eta(capsys, monkeypatch):
     bar.close()
     eta = _eta_seconds(later)
     assert eta is not None and eta < 120, later
+
+
+# ---------------------------------------------------------------- run names its channel (issue 14 item 5)
+def test_run_help_and_first_output_line_name_the_channel(tmp_path, capsys):
+    import subprocess
+    rc, out, _ = cli(["run", "--help"], capsys)
+    assert rc == 0 and "40000..60000" in " ".join(out.split()) and "first output line names" in " ".join(out.split())
+    p = subprocess.run([sys.executable, "-m", "hil.cli", "run", "--cycles", "100", "--no-record",
+                        "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    first = p.stdout.splitlines()[0]
+    m = re.fullmatch(r"run: plant and board processes on udp_loopback channel 127\.0\.0\.1:(\d+)(\+\d+)?", first)
+    assert m and 40000 <= int(m.group(1)) < 60000, first

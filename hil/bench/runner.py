@@ -278,6 +278,7 @@ class Processes(Topology):
         if stats_path.exists():
             stats_path.unlink()
         iface, url = self._meeting_point(s, out_dir)
+        print(f"run: plant and board processes on {iface} channel {url}", flush=True)     # the first line of `run`
         procs = []
         for kind, extra in self._node_args(clock, stats_path).items():
             lf = s.stack.enter_context(open(out_dir / f"{kind}.log", "w"))

@@ -56,7 +56,9 @@ def add_parser(sub) -> None:
     add_scenario_arguments(p)
     p.add_argument("--transport", choices=("udp", "hub"), default="udp",
                    help="without --attach: how the processes meet on 127.0.0.1: udp = hub-less udp_loopback "
-                        "bus (default, fastest), hub = python-can-remote websocket hub")
+                        "bus on a free block of UDP ports in 40000..60000 picked for each run (default, fastest), "
+                        "hub = python-can-remote websocket hub on a free TCP port; the first output line names "
+                        "the channel")
     p.add_argument("--attach", action="store_true",
                    help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
     p.add_argument("--out", default="hil-run", type=out_dir, metavar="DIR", help="output folder (default: ./hil-run)")
