@@ -229,6 +229,22 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
 KERNELS = {"vec": _batch_kernel_vec, "scalar": _batch_kernel}
 
 
+def register_board(name: str, board) -> str:
+    """Add kernel ``name``: the "vec" kernel's code compiled with another board step (study variants).
+
+    ``board(phi_c, thl, bits, lsb, S, b, C) -> (w1, w2)`` is a numba function with the signature
+    of :func:`_board` (S[3, B] its states, C the ReferenceCoeffs rows).  Compiled on first use, not
+    cached on disk.  Returns ``name`` (pass it as ``simulate_batch(..., kernel=name)``).
+    """
+    import types
+    if name in ("vec", "scalar"):
+        raise ValueError(f"kernel name {name!r} is reserved")
+    py = _batch_kernel_vec.py_func
+    fn = types.FunctionType(py.__code__, dict(py.__globals__, _board=board), f"_batch_kernel_{name}")
+    KERNELS[name] = njit(nogil=True, error_model="numpy")(fn)
+    return name
+
+
 def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend, kernel: str = "vec",
                  threads: int | None = None) -> None:
     """Run the kernel on contiguous slices of the batch, one thread per core (or ``threads``)."""
@@ -236,7 +252,7 @@ def _run_threads(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend, kernel: str = "ve
     B = X0.shape[0]
     nthreads = max(1, min(B, threads or os.cpu_count() or 1))
     bounds = [(B * j // nthreads, B * (j + 1) // nthreads) for j in range(nthreads)]
-    if kernel == "vec":      # whole lane groups per thread, as even as possible
+    if kernel != "scalar":   # whole lane groups per thread, as even as possible
         ng = -(-B // m.LANES)
         cuts = [min(B, m.LANES * (ng * j // nthreads)) for j in range(nthreads + 1)]
         bounds = [(a, b) for a, b in zip(cuts, cuts[1:]) if b > a]

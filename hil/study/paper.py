@@ -66,12 +66,12 @@ def standstill_guidance(p: Params) -> np.ndarray:
     return np.full(n, math.radians(STANDSTILL_STEP_DEG))
 
 
-def standstill_pp(batch: list[Params]) -> list[float]:
+def standstill_pp(batch: list[Params], kernel: str = "vec") -> list[float]:
     """Standstill test of each scenario: p-p of theta [mdeg] over the last window after a small step."""
     if not batch:
         return []
     g = standstill_guidance(batch[0])
-    trs = simulate_batch(batch, guidance=g)
+    trs = simulate_batch(batch, guidance=g, kernel=kernel)
     return [mx.standstill_pp_mdeg(tr, STANDSTILL_RUN_S - STANDSTILL_WINDOW_S) for tr in trs]
 
 
@@ -81,6 +81,7 @@ class Progress:
     total: int
     report: Callable[[int, int], None] | None = None
     done: int = 0
+    kernel: str = "vec"             # hil.sim.loop.KERNELS name (a Fig. 5 reading: hil.study.readings)
 
     def batch(self, scenarios: list[Params], **kw) -> list[Trace]:
         base = self.done
@@ -88,7 +89,7 @@ class Progress:
         def cb(k: int) -> None:
             if self.report:
                 self.report(base + k, self.total)
-        trs = simulate_batch(scenarios, progress=cb, **kw)
+        trs = simulate_batch(scenarios, progress=cb, kernel=self.kernel, **kw)
         self.done = base + len(scenarios)
         return trs
 
@@ -99,7 +100,7 @@ def find_bias_delta(base: Params, prog: Progress) -> dict:
     ideal = scenario(base, "ideal")
     trs = prog.batch([ideal] + cands)
     res = [mx.drive_metrics(tr)["residual_mdeg"] for tr in trs]
-    ss = standstill_pp([ideal] + cands)
+    ss = standstill_pp([ideal] + cands, prog.kernel)
     prog.done += len(cands) + 1
     ok = [(r <= RESIDUAL_FACTOR * res[0]) and (s <= STANDSTILL_FACTOR * ss[0]) for r, s in zip(res[1:], ss[1:])]
     idx = next((j for j, v in enumerate(ok) if v), None)
@@ -141,14 +142,18 @@ def _sweep(base: Params, factor: float, prog: Progress) -> tuple[dict, list[Trac
 
 
 def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], None] | None = None,
-              figures: bool = True) -> dict:
-    """Run the whole study; write results.json, summary.md and figures into ``out_dir``."""
+              figures: bool = True, kernel: str = "vec") -> dict:
+    """Run the whole study; write results.json, summary.md and figures into ``out_dir``.
+
+    ``kernel``: the batch kernel (hil.sim.loop.KERNELS), e.g. a reading of Fig. 5 from
+    :func:`hil.study.readings.kernel`; results["kernel"] records it.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     n_named = 3 + len(BIAS_MULTIPLES) + len(CROSS_T)
     n_total = 2 * (1 + len(BIAS_GRID_DEG)) + 2 * n_named + 2 * (len(SWEEP_T) + TRANSITION_REFINE)
-    prog = Progress(total=n_total, report=progress)
+    prog = Progress(total=n_total, report=progress, kernel=kernel)
     bias = find_bias_delta(base, prog)
     d0 = bias["delta_deg"] if bias["delta_deg"] is not None else BIAS_GRID_DEG[-1]
     named = [("ideal", scenario(base, "ideal")), ("none", scenario(base, "none")),
@@ -156,7 +161,7 @@ def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], 
     named += [(f"bias delta={d0 * k:g} deg", scenario(base, "bias", delta_deg=d0 * k)) for k in BIAS_MULTIPLES]
     named += [(f"cross T={T:g} s", scenario(base, "cross", T=T)) for T in CROSS_T]
     trs = prog.batch([p for _, p in named])
-    ss = standstill_pp([p for _, p in named])
+    ss = standstill_pp([p for _, p in named], kernel)
     prog.done += len(named)
     scen = []
     for (name, p), tr, s in zip(named, trs, ss):
@@ -169,7 +174,7 @@ def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], 
     elapsed = time.perf_counter() - t0
     results = {"params": base.to_dict(), "scenarios": scen, "sweep": sweep, "sweep_2x_backlash": sweep2,
                "bias_search": bias, "wall_time_s": elapsed,
-               "simulated_s_per_scenario": base.guidance.duration_s}
+               "simulated_s_per_scenario": base.guidance.duration_s, "kernel": kernel}
     (out / "results.json").write_text(json.dumps(results, indent=2))
     traces = {d["name"]: tr for d, tr in zip(scen, trs)}
     if figures:
