@@ -123,14 +123,28 @@ class Host(Node):
                 raise BenchError(f"no {' and no '.join(sorted(n.split('_')[0].lower() for n in missing))} "
                                  f"heartbeat on the bus within {self.start_timeout:g} s")
             self._heartbeat()
-            msg = self.bus.recv(0.05)
-            if msg is None:
-                continue
-            if self.recorder is not None:
-                self.recorder(msg)
-            r = self.rx.feed(msg)
+            msg, r = self._recv_recorded(0.05)
             if r is not None and r[0] in ("PLANT_HEARTBEAT", "BOARD_HEARTBEAT"):
                 seen.add(r[0])
+
+    def _drain(self, limit_s: float = 1.0) -> int:
+        """Record and forget the frames queued before this run (a bus shared with earlier runs may hold
+        the tail of one that ended early): they must not be filed under this run's cycles."""
+        t_end = time.monotonic() + limit_s
+        n = 0
+        while time.monotonic() < t_end and self._recv_recorded(0.0)[0] is not None:
+            n += 1
+        self.rx.stats = P.RxStats()          # the counters of this run start here
+        return n
+
+    def _recv_recorded(self, timeout: float):
+        """One frame (recorded) and its decoding: (msg, (name, nibble, values) or None); (None, None) on timeout."""
+        msg = self.bus.recv(timeout)
+        if msg is None:
+            return None, None
+        if self.recorder is not None:
+            self.recorder(msg)
+        return msg, self.rx.feed(msg)
 
     def run(self) -> HostRecord:
         """One run (see the module doc); the garbage collector is paused meanwhile (the record only grows)."""
@@ -183,6 +197,7 @@ class Host(Node):
 
     def _run(self) -> HostRecord:
         rec = HostRecord(n_cycles=self.n, setpoints=self.cc)
+        self._drain()
         self.wait_for_nodes(rec)
         self._begin(rec)
         proto = self.proto
@@ -352,12 +367,7 @@ class Host(Node):
         t_end = time.monotonic() + self.end_timeout
         # both nodes send their final diagnostics, then a STOP heartbeat (frames of one sender stay in order)
         while time.monotonic() < t_end:
-            msg = self.bus.recv(0.05)
-            if msg is None:
-                continue
-            if self.recorder is not None:
-                self.recorder(msg)
-            r = self.rx.feed(msg)
+            msg, r = self._recv_recorded(0.05)
             if r is None:
                 continue
             self._on_final(rec, *r, msg)

@@ -1,0 +1,118 @@
+"""The one runner (hil.bench.runner): topologies agree, counters are per run, errors leave a report and
+no node mid-run, commands are filed under their cycle across a long board bus-off."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+
+import can
+import pytest
+
+from hil.bench.board_node import BoardNode
+from hil.bench.host import BenchError
+from hil.bench.plant_node import PlantNode
+from hil.bench.runner import Attached, NodeThread, Processes, Threads, run_bench
+from hil.params import Params
+from hil.wire import protocol as P
+
+PROTO = P.default_protocol()
+
+
+def _words(res):
+    return [(k, w1, w2, f) for (k, w1, w2, f, _t) in res.record.cmd]
+
+
+def test_threads_and_processes_give_the_same_commands(tmp_path):
+    a = run_bench(Params(), Threads(), tmp_path / "t", n_cycles=600, record=False, report=False)
+    b = run_bench(Params(), Processes("udp"), tmp_path / "p", n_cycles=600, record=False, report=False)
+    assert a.passed and b.passed, (a.results["checks"], b.results["checks"])
+    assert _words(a) == _words(b) and len(_words(a)) == 600
+
+
+class LongLived:
+    """Plant and board serving many runs on one private virtual channel (the pytest plugin's way)."""
+
+    def __init__(self):
+        self.channel = f"runner-{os.getpid()}-{time.monotonic_ns()}"
+        self.buses = [can.Bus(interface="virtual", channel=self.channel) for _ in range(3)]
+        self.plant = PlantNode(self.buses[0], Params(), cmd_timeout=0.2)
+        self.board = BoardNode(self.buses[1], Params(), sync=True)
+        self.threads = [NodeThread(n) for n in (self.plant, self.board)]
+
+    def run(self, out, n=300, **kw):
+        return run_bench(Params(), Attached(self.buses[2], plant=self.plant, board=self.board), out, n_cycles=n,
+                         record=False, **kw)
+
+    def close(self):
+        for t in self.threads:
+            t.close()
+        for b in self.buses:
+            b.shutdown()
+
+
+@pytest.fixture
+def nodes():
+    ln = LongLived()
+    yield ln
+    ln.close()
+
+
+def test_receive_counters_are_per_run_and_lifetime_totals_apart(nodes, tmp_path):
+    """Issue 13 item 2: one bad frame in run 1 must not fail the clean run 2 against the same nodes."""
+    first = nodes.run(tmp_path / "1")
+    assert first.passed
+    bad = bytearray(PROTO.pack("HOST_SETPOINT", 0, 0, (0,)))
+    bad[0] ^= 0xFF                                     # a CRC error for the board
+    nodes.buses[2].send(can.Message(arbitration_id=PROTO.ID_SETPOINT, data=bytes(bad), is_extended_id=False))
+    nodes.buses[2].send(can.Message(arbitration_id=0x6FF, data=b"\x01", is_extended_id=False))   # unknown id
+    time.sleep(0.3)
+    second = nodes.run(tmp_path / "2")
+    assert second.passed, second.results["checks"]
+    assert second.results["nodes"]["board"]["bad_crc"] == 0
+    life = nodes.board.stats()["rx_lifetime"]
+    assert life["bad_crc"] == 1 and life["unknown_id"] == 1
+    assert nodes.plant.timing_stats()["rx_lifetime"]["unknown_id"] == 1
+
+
+def test_an_error_mid_run_writes_the_report_and_stops_the_nodes(nodes, tmp_path):
+    """Issue 13 item 4: a run that ends in an exception leaves report.json and no node in RUN."""
+    def progress(done, total):
+        if done > 50:
+            raise RuntimeError("the harness fell over")
+    with pytest.raises(RuntimeError, match="fell over"):
+        nodes.run(tmp_path / "err", n=20000, progress=progress)
+    rep = json.loads((tmp_path / "err" / "report.json").read_text())
+    assert rep["pass"] is False and "fell over" in rep["error"]
+    t_end = time.monotonic() + 5
+    while time.monotonic() < t_end and (nodes.plant.state == P.STATE_RUN or nodes.board.state == P.STATE_RUN):
+        time.sleep(0.05)
+    assert nodes.plant.state != P.STATE_RUN and nodes.board.state != P.STATE_RUN
+    assert nodes.plant.counters.cycles < 20000
+    assert nodes.run(tmp_path / "again").passed           # the nodes serve the next run
+
+
+def test_no_nodes_is_a_bench_error_with_a_report(tmp_path):
+    bus = can.Bus(interface="virtual", channel=f"empty-{os.getpid()}-{time.monotonic_ns()}")
+    try:
+        with pytest.raises(BenchError, match="no board and no plant heartbeat"):
+            run_bench(Params(), Attached(bus, start_timeout=0.3), tmp_path, n_cycles=10)
+    finally:
+        bus.shutdown()
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["pass"] is False and "BenchError" in rep["error"]
+
+
+def test_commands_keep_their_cycle_across_a_long_board_bus_off():
+    """After a board bus-off longer than the 4-bit tags (40 periods) each command is filed under the cycle
+    it answers: with the watchdogs off the shadow stays bit-exact (unwrapping on the command sequence
+    filed them 32 cycles early)."""
+    from hil.faults.campaign import Fault, run_fault
+    run = run_fault(Params(), [Fault("bus_off", "board", start=600, stop=640)], n_cycles=1000,
+                    board_watchdog=0, plant_watchdog=0)
+    sh = run.results["shadow"]
+    assert sh["integer_exact_mismatches"] == 0, sh["first_mismatch"]
+    ks = [c[0] for c in run.record.cmd]
+    assert ks == sorted(ks) and ks[-1] == 999
+    assert not set(range(601, 640)) & set(ks)          # the board was off the bus: no command of those cycles
