@@ -1,6 +1,8 @@
 """``backlash-hil vectors``: golden input/expected-output vectors of the integer board (for a C/MCU port)."""
 from __future__ import annotations
 
+import sys
+
 from hil.argtypes import in_file, out_file
 from hil.params import Params
 
@@ -18,6 +20,9 @@ def add_parser(sub) -> None:
     p.add_argument("--full", action="store_true", help="long stimuli (20000 steps each) instead of 1500")
     p.add_argument("--impl", choices=("python", "c"), default="python",
                    help="--check: replay on the Python integer model (default) or the native C board")
+    p.add_argument("--serial", metavar="URL",
+                   help="--check: replay on the target through the serial link (the PIL firmware's vector "
+                        "service): /dev/ttyUSB0, socket://127.0.0.1:PORT, or 'qemu' to boot the PIL image here")
     p.set_defaults(func=run)
 
 
@@ -32,7 +37,16 @@ def run(args) -> int:
         except (KeyError, IndexError, ValueError) as e:      # another model's file, a truncated or binary one
             raise ValueError(f"{args.check} is not a vectors file of this model "
                              f"({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
-        bad = vx.replay(data, impl.get(args.impl).run_case)
+        if args.serial:
+            from hil.serial.target_vectors import TargetError, replay_on_target
+            try:
+                bad, info = replay_on_target(data, args.serial)
+            except (TargetError, OSError) as e:
+                print(f"backlash-hil vectors: {e}", file=sys.stderr)
+                return 2
+            print(f"{args.check}: {info['steps']} steps on the target at {args.serial} in {info['seconds']:.1f} s")
+        else:
+            bad = vx.replay(data, impl.get(args.impl).run_case)
         for line in bad:
             print(line)
         print(f"{args.check}: {'MISMATCH' if bad else 'all cases bit-exact'}")

@@ -34,7 +34,7 @@ LINK_DIR = C_DIR / "link"
 TARGET_DIR = C_DIR / "target"
 LINKER_SCRIPT = TARGET_DIR / "link.ld"
 SOURCES = (C_DIR / "board.c", LINK_DIR / "link.c", TARGET_DIR / "node.c", TARGET_DIR / "uart.c",
-           TARGET_DIR / "startup.c", TARGET_DIR / "main.c")
+           TARGET_DIR / "startup.c", TARGET_DIR / "vec.c", TARGET_DIR / "main.c")
 #: SysTick clock of mps2-an386 (QEMU: 25 MHz processor clock)
 TICK_HZ = 25_000_000
 #: link type of the firmware's diagnostics frames (board -> host, link-local)
@@ -123,6 +123,21 @@ def node_config_h(params: Params, sync: bool) -> str:
     return "\n".join(lines)
 
 
+def c_modes() -> dict[str, int]:
+    """Compensator codes the C board implements (``BOARD_COMP_*`` in board.h)."""
+    text = (C_DIR / "board.h").read_text()
+    return {m.group(1).lower(): int(m.group(2)) for m in re.finditer(r"#define\s+BOARD_COMP_(\w+)\s+(\d+)", text)}
+
+
+def check_supported(params: Params) -> None:
+    """ValueError if the C board does not implement the compensator of ``params``."""
+    from firmware_model.design import compensator_code
+    name = params.controller.compensator
+    if compensator_code(name) not in c_modes().values():
+        raise ValueError(f"compensator {name!r} is not in the C board yet (board.h implements "
+                         f"{', '.join(sorted(c_modes()))}); the PIL firmware cannot run it")
+
+
 def board_coeffs_h(params: Params) -> str:
     from firmware_model.c_header import coeffs_header
 
@@ -158,6 +173,7 @@ def build_image(params: Params | None = None, sync: bool = True) -> Image:
     """Build (if stale) the firmware ELF for these parameters; raises BuildError / ValueError."""
     from firmware_model.c_build import cross_compile
     params = params or Params()
+    check_supported(params)
     gen = gen_headers(params, sync)
     ld_hash = hashlib.sha256(LINKER_SCRIPT.read_bytes()).hexdigest()[:12]
     r = cross_compile(SOURCES, flags=("-fno-builtin",), include_dirs=(C_DIR, LINK_DIR, TARGET_DIR, gen),

@@ -103,11 +103,22 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
         threads = [threading.Thread(target=_serve, name="PlantNode", daemon=True)]
         if during is not None:
             threads.append(threading.Thread(target=during, args=(qemu, bridge), name="during", daemon=True))
+        run_stop = threading.Event()          # the user's stop, or the board lost
+
+        def _watch():
+            while not node_stop.is_set():
+                if stop_event is not None and stop_event.is_set():
+                    run_stop.set()
+                if not qemu.alive() and not lost:
+                    lost.append(f"QEMU exited with {qemu.proc.returncode} during the run")
+                    run_stop.set()
+                node_stop.wait(0.02)
+        threads.append(threading.Thread(target=_watch, name="qemu-watch", daemon=True))
         sys.setswitchinterval(5e-4)
         bridge.start()
         for t in threads:
             t.start()
-        host = Host(buses[1], params, n_cycles, recorder=recorder, lead=lead, stop_event=stop_event, clock=clock,
+        host = Host(buses[1], params, n_cycles, recorder=recorder, lead=lead, stop_event=run_stop, clock=clock,
                     progress=progress)
         t_run = time.perf_counter()
         rec = host.run()
@@ -116,7 +127,7 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
         t_end = time.monotonic() + 1.5          # the firmware sends its figures after the final burst
         while link.diag_frames < n_diag + 3 and time.monotonic() < t_end and qemu.alive():
             time.sleep(0.01)
-        if not qemu.alive():
+        if not qemu.alive() and not lost:
             lost.append(f"QEMU exited with {qemu.proc.returncode} during the run")
     finally:
         node_stop.set()

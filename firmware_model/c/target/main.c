@@ -15,6 +15,7 @@
 #include "node_config.h"
 #include "target_diag.h"
 #include "uart.h"
+#include "vec.h"
 
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
@@ -142,6 +143,11 @@ static void diag_send(void)
     }
 }
 
+static void vec_send(uint8_t type, const uint8_t *data, uint8_t len)
+{
+    send(0, type, data, len);
+}
+
 static void on_link_frame(const link_frame_t *f, uint64_t t)
 {
     uint32_t cycle0 = SYST_CVR;
@@ -152,6 +158,9 @@ static void on_link_frame(const link_frame_t *f, uint64_t t)
             bad_hello++;
         }
         return;
+    }
+    if (vec_on_frame(f->type, f->payload, f->len, vec_send)) {
+        return;                                   /* golden-vector service (vec.h) */
     }
     if (f->type == NODE_T_FEEDBACK || f->type == NODE_T_SETPOINT || f->type == NODE_T_MOTOR ||
         f->type == NODE_T_HOST_HB || f->type == NODE_T_PLANT_HB) {

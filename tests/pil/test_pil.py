@@ -1,0 +1,203 @@
+"""Processor in the loop: the firmware image, QEMU's lifetime, and short PIL runs per compensator."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.params import Params
+
+ROOT = Path(__file__).resolve().parents[2]
+arm = pytest.mark.needs("arm-gcc")
+qemu = pytest.mark.needs("qemu-arm")
+
+
+def _params(comp: str) -> Params:
+    return Params().replace(controller={"compensator": comp})
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:                                 # a zombie is dead for our purpose
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@arm
+def test_image_is_integer_only_and_its_layouts_match_the_dbc():
+    from hil.serial import firmware as fw
+    img = fw.build_image(_params("cross"))
+    assert fw.check_integer_only(img.elf) == {"vfp": [], "helpers": []}
+    sizes = fw.image_sizes(img.elf)
+    assert 0 < sizes["text"] < 32_768 and sizes["bss"] < 4096
+    assert fw.diag_fields()[:3] == ["diag_version", "steps_measured", "step_insn_last"]
+
+
+@arm
+def test_a_compensator_missing_from_the_c_board_is_refused_with_its_name():
+    from hil.serial import firmware as fw
+    missing = [c for c in ("fade", "envfade") if c not in fw.c_modes()]
+    if not missing:
+        pytest.skip("the C board implements every compensator")
+    with pytest.raises(ValueError, match=missing[0]):
+        fw.build_image(_params(missing[0]))
+
+
+@arm
+@qemu
+@pytest.mark.parametrize("comp", ["none", "bias", "cross", "ideal", "fade", "envfade"])
+def test_pil_run_is_bit_exact(tmp_path, comp):
+    """2000 lockstep cycles on the emulated Cortex-M4: every command equals the integer model."""
+    from hil.serial.pil import run_pil
+    r = run_pil(_params(comp), tmp_path, n_cycles=2000, record=False, report=False)
+    checks = {c["name"]: c for c in r.bench.results["checks"]}
+    assert r.passed, [c for c in checks.values() if not c["ok"]]
+    assert r.bench.results["shadow"]["integer_exact_mismatches"] == 0
+    fwf = r.target["firmware"]
+    # the plant may send one feedback more than the host judges (its STOP crosses it)
+    assert 2000 <= fwf["step"]["measured"] == fwf["node"]["node_steps"] <= 2001
+    assert 50 < fwf["step"]["max"] < 1000 and fwf["node"]["rx_bad_crc"] == 0
+    link = fwf["link"]
+    assert link["crc_errors"] == link["framing_errors"] == link["replays"] == link["frames_lost"] == 0
+    assert r.target["qemu_exit"] == 0 and r.target["boot_to_hello_s"] < 5.0
+
+
+@arm
+@qemu
+def test_killing_qemu_mid_run_is_a_board_loss_and_leaves_no_orphan(tmp_path):
+    from hil.serial.pil import run_pil
+    seen = {}
+
+    def during(q, bridge):
+        time.sleep(1.0)
+        seen["pid"] = q.proc.pid
+        q.kill()
+    r = run_pil(_params("cross"), tmp_path, n_cycles=20_000, record=False, report=True, during=during,
+                cmd_timeout=0.2)
+    assert not r.passed
+    assert "QEMU exited" in (r.target["board_lost"] or "")
+    names = {c["name"]: c["ok"] for c in r.bench.results["checks"]}
+    assert names["board alive (QEMU)"] is False and names["every cycle answered"] is False
+    assert r.bridge["board_silences"] >= 1
+    assert not _alive(seen["pid"])
+    assert (tmp_path / "report.json").exists()
+
+
+@qemu
+@arm
+def test_qemu_dies_with_its_parent_even_on_sigkill(tmp_path):
+    """PR_SET_PDEATHSIG: SIGKILL the process that started QEMU, QEMU follows within a second."""
+    from hil.serial import firmware as fw
+    elf = fw.build_image(_params("none")).elf
+    code = textwrap.dedent(f"""
+        import sys, time
+        from hil.serial.qemu import QemuBoard
+        q = QemuBoard({str(elf)!r}).start()
+        print(q.proc.pid, flush=True)
+        time.sleep(60)
+    """)
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    pid = int(child.stdout.readline())
+    assert _alive(pid)
+    child.send_signal(signal.SIGKILL)
+    child.wait(5)
+    t_end = time.monotonic() + 3
+    while _alive(pid) and time.monotonic() < t_end:
+        time.sleep(0.02)
+    assert not _alive(pid), "QEMU outlived its parent"
+
+
+@qemu
+@arm
+def test_sigterm_stops_the_pil_command_cleanly(tmp_path):
+    """SIGTERM mid-run: QEMU stopped, the report written, no orphan, a prompt exit."""
+    out = tmp_path / "pil"
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "pil", "--cycles", "200000", "--out", str(out),
+                          "--no-record"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    qemu_pids = []
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and not qemu_pids:
+        time.sleep(0.2)
+        qemu_pids = _children(p.pid, "qemu-system-arm")
+    assert qemu_pids, "QEMU never started"
+    time.sleep(1.5)
+    p.send_signal(signal.SIGTERM)
+    try:
+        text, _ = p.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise
+    assert p.returncode in (0, 1), text[-2000:]
+    assert "interrupted" in text and (out / "report.json").exists(), text[-2000:]
+    assert not any(_alive(q) for q in qemu_pids)
+
+
+def _children(pid: int, name: str) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            comm = (d / "comm").read_text().strip()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and name.startswith(comm):
+            out.append(int(d.name))
+    return out
+
+
+def _trimmed_vectors(n: int) -> dict:
+    """The golden vectors of the default parameters, every case cut to its first n steps (a run from
+    init: a prefix of the expected columns is the expected result of the shorter run)."""
+    from hil.equiv import vectors as vx
+    vec = vx.golden_vectors(Params(), "quick")
+    for b in vec["boards"]:
+        for c in b["cases"]:
+            c["columns"] = {k: v[:n] for k, v in c["columns"].items()}
+    return vec
+
+
+@arm
+@qemu
+def test_golden_vectors_replay_bit_exact_on_the_target():
+    """Every board (all compensators) and case of the golden vectors, 100 steps each, on the Thumb code."""
+    from hil.serial.target_vectors import replay_on_target
+    vec = _trimmed_vectors(100)
+    bad, info = replay_on_target(vec, "qemu")
+    assert bad == [], bad[:5]
+    assert info["steps"] == sum(len(c["columns"]["phi_c"]) for b in vec["boards"] for c in b["cases"]) > 3000
+
+
+@arm
+@qemu
+def test_a_corrupted_vector_is_reported_as_a_mismatch():
+    """The target replay can fail: one expected speed word changed, exactly that case is reported."""
+    from hil.serial.target_vectors import replay_on_target
+    vec = _trimmed_vectors(20)
+    vec["boards"] = vec["boards"][:1]
+    case = vec["boards"][0]["cases"][0]
+    case["columns"]["w1"][7] += 1
+    bad, _ = replay_on_target(vec, "qemu")
+    assert len(bad) == 1 and "column w1 first differs at k=7" in bad[0]
+
+
+@pytest.mark.slow
+@arm
+@qemu
+def test_full_golden_vectors_file_on_the_target(tmp_path):
+    f = tmp_path / "gv.json"
+    assert subprocess.run([sys.executable, "-m", "hil.cli", "vectors", "--out", str(f)], cwd=ROOT).returncode == 0
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "vectors", "--check", str(f), "--serial", "qemu"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0 and "all cases bit-exact" in r.stdout, r.stdout + r.stderr
