@@ -80,8 +80,39 @@ def int_range(lo: int, hi: int | None = None) -> Callable[[str], int]:
 positive_int = int_range(1)
 #: an integer >= 0
 nonneg_int = int_range(0)
-#: a SCHED_FIFO priority, refused up front (a node that cannot start leaves the harness waiting)
-priority = int_range(RT_PRIORITY_MIN, RT_PRIORITY_MAX)
+_in_range_priority = int_range(RT_PRIORITY_MIN, RT_PRIORITY_MAX)
+
+
+def priority(text: str) -> int:
+    """A SCHED_FIFO priority 1..99 that this process may use, refused up front.
+
+    The kernel is asked in a forked child (which then exits), so the parent's scheduling is untouched.
+    A node that cannot switch dies at start, and the harness would wait for its heartbeat."""
+    v = _in_range_priority(text)
+    reason = rt_priority_refusal(v)
+    if reason:
+        raise argparse.ArgumentTypeError(f"SCHED_FIFO priority {v} is not allowed here: {reason} "
+                                         f"(needs CAP_SYS_NICE or `ulimit -r {v}`)")
+    return v
+
+
+def rt_priority_refusal(prio: int) -> str | None:
+    """None if ``sched_setscheduler(SCHED_FIFO, prio)`` works for this process, else the kernel's reason."""
+    if not hasattr(os, "fork") or not hasattr(os, "SCHED_FIFO"):
+        return None                                       # not Linux: let the node report it
+    pid = os.fork()
+    if pid == 0:                                          # child: try, report by exit code, never return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            code = 0
+        except PermissionError:
+            code = 1
+        except OSError:
+            code = 2
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    return None if code == 0 else ("operation not permitted" if code == 1 else "the kernel refused it")
 
 
 def out_dir(text: str) -> str:

@@ -146,7 +146,7 @@ def test_interface_choices_are_the_accepted_ones():
     (T.fraction, ["0", "1", "0.5"], ["1.01", "-0.1", "nan"]),
     (T.positive_int, ["1", "99999"], ["0", "-1", "1.5", "nan", "0x10"]),
     (T.nonneg_int, ["0"], ["-1"]),
-    (T.priority, ["1", "99"], ["0", "100", "200", "-5"]),
+    (T.priority, [], ["0", "100", "200", "-5", "x"]),
 ])
 def test_type_functions(fn, good, bad):
     for g in good:
@@ -219,3 +219,22 @@ def test_run_help_and_first_output_line_name_the_channel(tmp_path, capsys):
     first = p.stdout.splitlines()[0]
     m = re.fullmatch(r"run: plant and board processes on udp_loopback channel 127\.0\.0\.1:(\d+)(\+\d+)?", first)
     assert m and 40000 <= int(m.group(1)) < 60000, first
+
+
+def test_rt_priority_this_process_may_not_use_is_refused_up_front(tmp_path):
+    """Before: in range but without CAP_SYS_NICE, both children died and run waited 60 s for them."""
+    import shutil
+    import subprocess
+    if T.rt_priority_refusal(20) is None:
+        assert T.priority("20") == 20 and T.priority("99") == 99
+    else:
+        with pytest.raises(argparse.ArgumentTypeError, match="not allowed here"):
+            T.priority("20")
+    if os.geteuid() != 0 or not shutil.which("setpriv"):
+        pytest.skip("needs root and util-linux setpriv to drop CAP_SYS_NICE")
+    t0 = time.monotonic()
+    p = subprocess.run(["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", sys.executable, "-m",
+                        "hil.cli", "run", "--rt-priority", "20", "--cycles", "100", "--no-record",
+                        "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and time.monotonic() - t0 < 30, (p.returncode, p.stderr)
+    assert p.stderr.strip().count("\n") == 0 and "--rt-priority" in p.stderr and "CAP_SYS_NICE" in p.stderr
