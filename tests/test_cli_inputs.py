@@ -238,3 +238,25 @@ def test_rt_priority_this_process_may_not_use_is_refused_up_front(tmp_path):
                         "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and time.monotonic() - t0 < 30, (p.returncode, p.stderr)
     assert p.stderr.strip().count("\n") == 0 and "--rt-priority" in p.stderr and "CAP_SYS_NICE" in p.stderr
+
+
+def test_no_flag_of_any_command_accepts_nan_or_inf():
+    """Every float flag goes through hil.argtypes (a raw type=float takes 'nan' and 'inf')."""
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    probed = 0
+    for name, p in sub.choices.items():
+        for a in p._actions:
+            if a.type is float:
+                pytest.fail(f"{name} {a.option_strings[0]}: type=float accepts nan/inf; use hil.argtypes")
+            if a.type is None or not a.option_strings or a.nargs == 0:
+                continue
+            for bad in ("nan", "inf", "-inf"):
+                try:
+                    v = a.type(bad)
+                except (argparse.ArgumentTypeError, ValueError, TypeError):
+                    continue
+                assert not (isinstance(v, float) and v != v or v in (float("inf"), float("-inf"))), \
+                    (name, a.option_strings, bad)
+            probed += 1
+    assert probed > 40
