@@ -14,7 +14,7 @@ from importlib.metadata import PackageNotFoundError, version
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = [
     "hil.commands.simulate",
-    "hil.commands.paper", "hil.commands.tune",
+    "hil.commands.paper", "hil.commands.sensitivity", "hil.commands.calibrate", "hil.commands.tune",
     "hil.commands.equiv",
     "hil.commands.vectors", "hil.commands.firmware",
     "hil.commands.plant", "hil.commands.board", "hil.commands.run", "hil.commands.demo",
