@@ -204,8 +204,8 @@ BOUNDS: dict[str, Bound] = {
 #: RK4's stability limit on the real axis is 2.785 / |lambda| (2.83 on the imaginary axis); each
 #: fast mode of the plant must stay below this margin at the integration step h = Ts / substeps.
 RK4_LIMIT = 2.5
-#: the largest run (trace memory: about 20 float64 columns per control cycle)
-MAX_CYCLES = 10_000_000
+#: the shortest and the largest run (trace memory: about 20 float64 columns per control cycle)
+MIN_CYCLES, MAX_CYCLES = 10, 10_000_000
 
 
 def _h(p: "Params") -> float:
@@ -213,7 +213,7 @@ def _h(p: "Params") -> float:
 
 
 #: Limits that involve several parameters: (parameters named in the error, rule, reason,
-#: value function, largest allowed value).  h = Ts / substeps is the RK4 step.
+#: value function, largest allowed value or (smallest, largest)).  h = Ts / substeps is the RK4 step.
 _RK4 = "RK4 is stable to 2.785 / |lambda| (real axis), 2.83 (imaginary): margin 2.5"
 CROSS_CHECKS: tuple[tuple[str, str, str, Any, Any], ...] = (
     ("plant.current_loop_rad_s, controller.Ts, sim.substeps", "w_c h <= 2.5", _RK4 + "; current loop",
@@ -264,9 +264,12 @@ CROSS_CHECKS: tuple[tuple[str, str, str, Any, Any], ...] = (
      lambda p: p.guidance.amplitude_deg / 360.0 * p.interface.load_counts_per_turn, lambda p: 2.0 ** 30),
     ("guidance.omega_rad_s, controller.Ts", "w Ts <= 2 pi / 20", "at least 20 samples per guidance period",
      lambda p: p.guidance.omega_rad_s * p.controller.Ts, lambda p: 2 * math.pi / 20),
-    ("guidance.periods, guidance.omega_rad_s, controller.Ts", "periods 2 pi / (w Ts) <= 1e7",
+    ("guidance.periods, guidance.omega_rad_s, controller.Ts", "10 <= periods 2 pi / (w Ts) <= 1e7",
      "run length in control cycles (trace memory: about 20 float64 columns per cycle)",
-     lambda p: p.guidance.duration_s / p.controller.Ts, lambda p: MAX_CYCLES),
+     lambda p: p.guidance.duration_s / p.controller.Ts, lambda p: (MIN_CYCLES, MAX_CYCLES)),
+    ("guidance.steady_periods, guidance.omega_rad_s, controller.Ts", "steady_periods 2 pi / (w Ts) >= 10",
+     "the metrics window needs samples", lambda p: p.guidance.steady_periods * p.guidance.period_s / p.controller.Ts,
+     lambda p: (MIN_CYCLES, math.inf)),
 )
 
 
@@ -383,8 +386,9 @@ def check_bounds(p: Params) -> None:
             v, lim = value(p), limit(p)
         except (ArithmeticError, ValueError):
             v, lim = math.inf, 0.0
-        if not v <= lim:
-            raise ValueError(f"parameters {names}: the rule {rule} does not hold ({v:.4g} > {lim:.4g}; "
+        lo, hi = lim if isinstance(lim, tuple) else (-math.inf, lim)
+        if not lo <= v <= hi:
+            raise ValueError(f"parameters {names}: the rule {rule} does not hold (got {v:.4g}; "
                              f"docs/parameters.md)")
 
 

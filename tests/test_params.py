@@ -197,3 +197,12 @@ def test_in_range_parameters_simulate_finite():
         tr = simulate(p, n_steps=min(2000, int(p.guidance.duration_s / p.controller.Ts)))
         for k, v in tr.as_columns().items():
             assert np.all(np.isfinite(v)), (upd, k)
+
+
+@pytest.mark.parametrize("text, name", [
+    ("[guidance]\nperiods = 1e-300\nsteady_periods = 1e-300\n", "guidance.periods"),      # was 'n_steps must be >= 1'
+    ("[guidance]\nperiods = 1.0\nsteady_periods = 1e-6\n", "guidance.steady_periods"),    # was an empty-window error
+])
+def test_runs_and_metrics_windows_too_short_to_measure_are_refused(text, name):
+    with pytest.raises(ValueError, match=re.escape(name)):
+        Params.loads(text)
