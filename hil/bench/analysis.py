@@ -24,7 +24,7 @@ from hil.wire import protocol as P
 __all__ = ["analyze", "bus_timing", "node_counters", "shadow_check", "status_trace", "RX_ERRORS"]
 
 #: CMD_Flags bit 3: the board's watchdog zero command (the controller did not step)
-CMD_FLAG_WATCHDOG = 0x08
+CMD_FLAG_WATCHDOG = P.CMD_FLAG_WATCHDOG
 RX_ERRORS = ("bad_dlc", "bad_crc", "stale", "skipped", "unknown_id")
 
 
@@ -131,12 +131,27 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
     return out
 
 
+#: trace column (:data:`hil.sim.loop.SIGNALS`) <- PLANT_STATUS field, the one table of what the status
+#: snapshot carries; phi_c, phi_load and the speed references come from the setpoints, feedback and
+#: commands, the motor speeds are not on the bus (NaN)
+STATUS_COLUMNS = {"w_load": "PS_WLoad", "i1": "PS_I1", "i2": "PS_I2", "u1": "PS_U1", "u2": "PS_U2",
+                  "tau_g1": "PS_TauG1", "tau_g2": "PS_TauG2"}
+
+
+def _snapshot_columns(proto) -> dict:
+    """Column of each PLANT_STATUS field in a ``HostRecord.status`` row: the host stores the cycle k,
+    then the fields of pages 0, 1, 2 in their DBC order, PS_Cycle (which became k) left out."""
+    names = ["k"] + [f for p in (0, 1, 2) for f in proto.fields("PLANT_STATUS", p) if f != "PS_Cycle"]
+    return {n: i for i, n in enumerate(names)}
+
+
 def status_trace(rec: HostRecord, params: Params) -> Trace | None:
     """A :class:`hil.sim.loop.Trace` at the snapshot cycles, from the PLANT_STATUS frames."""
     if len(rec.status) < 4:
         return None
-    db = P.default_protocol().db.get_message_by_name("PLANT_STATUS")
-    sc = {s.name: s.scale for s in db.signals}
+    proto = P.default_protocol()
+    col = _snapshot_columns(proto)
+    sc = {f: proto.scale(f) for f in STATUS_COLUMNS.values()}
     bits = params.interface.load_encoder_bits
     lsb = params.interface.load_lsb_rad
     wl = params.speed_word_lsb
@@ -152,10 +167,10 @@ def status_trace(rec: HostRecord, params: Params) -> Trace | None:
             continue
         w = cmd_by_k.get(k, held_w)
         held_w = w
-        rows.append((k, rec.setpoints[k] * lsb, _signed_counts(f[0], bits) * lsb, snap[5] * sc["PS_WLoad"],
-                     math.nan, math.nan, snap[1] * sc["PS_I1"], snap[2] * sc["PS_I2"],
-                     snap[3] * sc["PS_U1"], snap[4] * sc["PS_U2"], snap[6] * sc["PS_TauG1"],
-                     snap[7] * sc["PS_TauG2"], w[0] * wl, w[1] * wl, snap[8]))
+        row = {"phi_c": rec.setpoints[k] * lsb, "phi_load": _signed_counts(f[0], bits) * lsb,
+               "w1_ref": w[0] * wl, "w2_ref": w[1] * wl}
+        row.update({c: snap[col[n]] * sc[n] for c, n in STATUS_COLUMNS.items()})
+        rows.append((k, *(row.get(name, math.nan) for name in SIGNALS), snap[col["PS_Faults"]]))
     if len(rows) < 4:
         return None
     a = np.asarray(rows, dtype=float)
@@ -184,25 +199,26 @@ def bus_timing(rec: HostRecord, params: Params) -> dict:
 
 def node_counters(rec: HostRecord) -> dict:
     """Final counters of the plant and board from their diagnostic frames."""
-    pd, bs = rec.plant_diag, rec.board_status
-    plant = {}
-    if 0 in pd:
-        plant.update(bad_dlc=pd[0][0], bad_crc=pd[0][1], stale=pd[0][2])
-    if 1 in pd:
-        plant.update(skipped=pd[1][0], unknown_id=pd[1][1], late_cmd=pd[1][2])
-    if 2 in pd:
-        plant.update(missing_cmd=pd[2][0], deadline_miss=pd[2][1],
-                     clock="realtime" if pd[2][2] == P.CLOCK_REALTIME else "lockstep")
-    board = {}
-    if 0 in bs:
-        board.update(mode=bs[0][0], sat_w1=bs[0][2], sat_w2=bs[0][3])
-    if 1 in bs:
-        board.update(bad_dlc=bs[1][0], bad_crc=bs[1][1], stale=bs[1][2])
-    if 2 in bs:
-        board.update(skipped=bs[2][0], unknown_id=bs[2][1], missing_sp=bs[2][2])
-    if 3 in bs:
-        board.update(late_sp=bs[3][0], sat_x=bs[3][1], steps=bs[3][2])
+    proto = P.default_protocol()
+    pd, bs = {}, {}
+    for page, vals in sorted(rec.plant_diag.items()):
+        pd.update(proto.named("PLANT_DIAG", page, vals))
+    for page, vals in sorted(rec.board_status.items()):
+        bs.update(proto.named("BOARD_STATUS", page, vals))
+    plant = {key: pd[sig] for key, sig in PLANT_COUNTERS.items() if sig in pd}
+    if "PD_ClockMode" in pd:
+        plant["clock"] = "realtime" if pd["PD_ClockMode"] == P.CLOCK_REALTIME else "lockstep"
+    board = {key: bs[sig] for key, sig in BOARD_COUNTERS.items() if sig in bs}
     return {"plant": plant, "board": board, "host": dict(rec.rx)}
+
+
+#: report key <- DBC signal of the nodes' diagnostic pages (PLANT_DIAG, BOARD_STATUS)
+PLANT_COUNTERS = {"bad_dlc": "PD_BadDlc", "bad_crc": "PD_BadCrc", "stale": "PD_Stale", "skipped": "PD_Skipped",
+                  "unknown_id": "PD_UnknownId", "late_cmd": "PD_LateCmd", "missing_cmd": "PD_MissingCmd",
+                  "deadline_miss": "PD_DeadlineMiss"}
+BOARD_COUNTERS = {"mode": "BS_Mode", "sat_w1": "BS_SatW1", "sat_w2": "BS_SatW2", "bad_dlc": "BS_BadDlc",
+                  "bad_crc": "BS_BadCrc", "stale": "BS_Stale", "skipped": "BS_Skipped", "unknown_id": "BS_UnknownId",
+                  "missing_sp": "BS_MissingSp", "late_sp": "BS_LateSp", "sat_x": "BS_SatInt", "steps": "BS_Steps"}
 
 
 

@@ -49,7 +49,7 @@ from hil.params import Params, Watchdog
 WATCHDOG_PERIODS = Watchdog().board_periods
 RECOVER_PERIODS = Watchdog().board_recover
 #: CMD_Flags bit 3: the command is the watchdog's zero, not the controller's output
-CMD_FLAG_WATCHDOG = 0x08
+CMD_FLAG_WATCHDOG = P.CMD_FLAG_WATCHDOG
 
 
 class BoardNode(Node):
@@ -106,13 +106,11 @@ class BoardNode(Node):
     # ------------------------------------------------------------------ frames
     def status_values(self, page: int) -> tuple:
         s, st, rx = P.sat_u16, self.st, self.rx.stats
-        if page == 0:
-            return (self.mode, self.state, s(st.sat_w1), s(st.sat_w2))
-        if page == 1:
-            return (s(rx.bad_dlc), s(rx.bad_crc), s(rx.stale))
-        if page == 2:
-            return (s(rx.skipped), s(rx.unknown_id), s(self.missing_sp))
-        return (s(self.late_sp), s(st.sat_x), self.steps & 0xFFFF)
+        vals = {"BS_Mode": self.mode, "BS_State": self.state, "BS_SatW1": s(st.sat_w1), "BS_SatW2": s(st.sat_w2),
+                "BS_BadDlc": s(rx.bad_dlc), "BS_BadCrc": s(rx.bad_crc), "BS_Stale": s(rx.stale),
+                "BS_Skipped": s(rx.skipped), "BS_UnknownId": s(rx.unknown_id), "BS_MissingSp": s(self.missing_sp),
+                "BS_LateSp": s(self.late_sp), "BS_SatInt": s(st.sat_x), "BS_Steps": self.steps & 0xFFFF}
+        return self.proto.values_of("BOARD_STATUS", page, vals)
 
     def _status(self, page: int) -> None:
         self._send(self.proto.ID_BOARD_STATUS, self.tx.pack("BOARD_STATUS", page, *self.status_values(page)))

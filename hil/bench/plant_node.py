@@ -61,7 +61,7 @@ CLOCKS = ("lockstep", "realtime")
 WATCHDOG_PERIODS = Watchdog().plant_periods
 RECOVER_PERIODS = Watchdog().plant_recover
 #: PS_Faults bit 6: the amplifiers are disabled by the command watchdog
-FAULT_AMP_OFF = 0x40
+FAULT_AMP_OFF = P.FAULT_AMP_OFF
 
 
 @dataclass
@@ -129,6 +129,7 @@ class PlantNode(Node):
         db = self.proto.db
         ps = db.get_message_by_name("PLANT_STATUS")
         self._inv = {s.name: 1.0 / s.scale for s in ps.signals if s.scale != 1}
+        self._lim = {n: self.proto.raw_limits(n) for n in self._inv}      # the DBC's raw range of each field
         from hil.sim.loop import effective_plant
         self.plant = Plant(effective_plant(params), self.Ts, params.sim.substeps)
         self.word_lsb = params.speed_word_lsb
@@ -142,16 +143,13 @@ class PlantNode(Node):
         self.counters.tx_errors += 1      # per run, with the other counters
 
     def _diag(self, page: int) -> None:
-        st, c = self.rx.stats, self.counters
-        s = P.sat_u16
-        if page == 0:
-            vals = (s(st.bad_dlc), s(st.bad_crc), s(st.stale))
-        elif page == 1:
-            vals = (s(st.skipped), s(st.unknown_id), s(c.late_cmd))
-        else:
-            vals = (s(c.missing_cmd), s(c.deadline_miss),
-                    P.CLOCK_REALTIME if self.clock == "realtime" else P.CLOCK_LOCKSTEP, self.state)
-        self._send(self.proto.ID_DIAG, self.tx.pack("PLANT_DIAG", page, *vals))
+        st, c, s = self.rx.stats, self.counters, P.sat_u16
+        vals = {"PD_BadDlc": s(st.bad_dlc), "PD_BadCrc": s(st.bad_crc), "PD_Stale": s(st.stale),
+                "PD_Skipped": s(st.skipped), "PD_UnknownId": s(st.unknown_id), "PD_LateCmd": s(c.late_cmd),
+                "PD_MissingCmd": s(c.missing_cmd), "PD_DeadlineMiss": s(c.deadline_miss),
+                "PD_ClockMode": P.CLOCK_REALTIME if self.clock == "realtime" else P.CLOCK_LOCKSTEP,
+                "PD_State": self.state}
+        self._send(self.proto.ID_DIAG, self.tx.pack_named("PLANT_DIAG", page, vals))
 
     def _handle(self, msg, want_tag: int | None):
         """Feed one frame; return (w1, w2, flags) if it is the awaited command, else None."""
@@ -361,18 +359,19 @@ class PlantNode(Node):
 
     def _status(self, page: int, snap) -> bytes:
         s, k0, held = snap
-        inv = self._inv
+        inv, lim = self._inv, self._lim
         clipped = False
 
         def q(v: float, name: str) -> int:
             nonlocal clipped
             r = int(round(v * inv[name]))
-            if r > 32767:
+            lo, hi = lim[name]
+            if r > hi:
                 clipped = True
-                return 32767
-            if r < -32768:
+                return hi
+            if r < lo:
                 clipped = True
-                return -32768
+                return lo
             return r
         if page == 0:
             vals = (q(s.i1, "PS_I1"), q(s.i2, "PS_I2"), k0 & 0xFFFF)

@@ -251,9 +251,9 @@ class Processes(Topology):
         self.transport, self.hub_url, self.rt_priority, self.status_every = transport, hub_url, rt_priority, status_every
 
     def _meeting_point(self, s: Started, out_dir: Path) -> tuple[str, str]:
-        from hil.wire.transport import free_udp_block, start_hub
-        if self.transport == "udp":
-            return "udp_loopback", f"127.0.0.1:{free_udp_block()}"
+        from hil.wire.transport import new_udp_channel, start_hub
+        if self.transport == "udp":      # a fresh block and per-run secret; the children inherit it (environment)
+            return "udp_loopback", new_udp_channel()
         if self.hub_url is not None:
             return "remote", self.hub_url
         hub = start_hub(log_path=str(out_dir / "hub.log"), rt_priority=self.rt_priority)

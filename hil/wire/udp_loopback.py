@@ -48,6 +48,8 @@ SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)        # Linux <asm-generic/soc
 _HDR = struct.Struct("<BdIBBB")
 _VERSION = 2
 _TAG = 8
+_BUF = _HDR.size + 64 + _TAG + 1     # one byte more than the largest datagram: longer ones show as wrong size
+_ANC = socket.CMSG_SPACE(4)
 _MAX_TS = 1e11               # s: stamps beyond year 5138 (or NaN/inf) are garbage, not frames
 
 
@@ -207,24 +209,30 @@ class LoopbackUdpBus(can.BusABC):
         if self._own:
             return self._own.popleft(), False
         sock = self._sock
-        deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
+        left = None if timeout is None else max(timeout, 0.0)
+        deadline = None if timeout is None else time.monotonic() + left
         while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            r, _, _ = select.select([sock], [], [], left)
-            if not r:
+            if not select.select([sock], [], [], left)[0]:
                 return None, False
             try:
-                pkt, anc, _flags, src = sock.recvmsg(_HDR.size + 64 + _TAG + 1, socket.CMSG_SPACE(4))
-            except (ConnectionRefusedError, BlockingIOError):
-                continue
-            for level, kind, val in anc:
-                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(val) >= 4:
-                    self.rx_stats["kernel_drops"] = struct.unpack("<I", val[:4])[0]
-            msg = self._decode(pkt, src)
-            if msg is not None:
-                return msg, False
-            if deadline is not None and time.monotonic() >= deadline:
-                return None, False
+                pkt, anc, _flags, src = sock.recvmsg(_BUF, _ANC, socket.MSG_DONTWAIT)
+            except (BlockingIOError, ConnectionRefusedError):    # ICMP of an earlier datagram to a free port
+                pkt = None
+            if pkt is not None:
+                if anc:
+                    self._kernel_drops(anc)
+                msg = self._decode(pkt, src)
+                if msg is not None:
+                    return msg, False
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None, False
+
+    def _kernel_drops(self, anc) -> None:
+        for level, kind, val in anc:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(val) >= 4:
+                self.rx_stats["kernel_drops"] = struct.unpack_from("<I", val)[0]
 
     def shutdown(self) -> None:
         super().shutdown()
