@@ -41,12 +41,13 @@ from pathlib import Path
 import pytest
 
 SCENARIOS = ("harmonic", "hold")
-BOARD_KINDS = ("model", "external")
+BOARD_KINDS = ("model", "external", "qemu-m4")
 _OPTIONS = (
     # name, default, help
     ("interface", "virtual", "python-can interface of the bench bus (virtual, socketcan, ...)"),
     ("channel", None, "bench channel (default: a private channel per test on virtual; vcan0 otherwise)"),
-    ("board", "model", "model: run the integer board model in-process; external: a board is on the channel"),
+    ("board", "model", "model: run the integer board model in-process; external: a board is on the channel; "
+                       "qemu-m4: the C board as firmware on QEMU's Cortex-M4 (docs/pil.md)"),
     ("params", None, "parameter TOML file (default: built-in parameters)"),
     ("clock", "lockstep", "plant clock: lockstep or realtime"),
     ("start-timeout", "20", "seconds to wait for the plant and board heartbeats"),
@@ -215,6 +216,8 @@ def hil_board(hil_config, hil_params, hil_channel, _hil_faults):
         yield ExternalBoard(hil_config.interface, hil_channel)
         return
     from hil.bench.board_node import BoardNode
+    if hil_config.board == "qemu-m4":
+        from hil.serial.pil import QemuBoardNode as BoardNode      # noqa: N813 (same interface)
     t = _NodeThread(lambda bus, stop: BoardNode(bus, hil_params, sync=hil_config.clock == "lockstep",
                                                 stop_event=stop), hil_config, hil_channel,
                     _hil_faults, "board")

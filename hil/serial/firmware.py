@@ -79,7 +79,7 @@ def _c_list(vals) -> str:
     return "{ " + ", ".join(str(int(v)) for v in vals) + " }"
 
 
-def node_config_h(params: Params, sync: bool) -> str:
+def node_config_h(params: Params, sync: bool, sync_timeout: float = 0.5) -> str:
     """Text of node_config.h (see the module docstring)."""
     from firmware_model.design import compensator_code
 
@@ -115,7 +115,7 @@ def node_config_h(params: Params, sync: bool) -> str:
     d(f"#define NODE_WD_RECOVER {int(params.watchdog.board_recover)}u")
     d(f"#define NODE_TICK_HZ {TICK_HZ}u")
     d(f"#define NODE_TS_TICKS {round(Ts * TICK_HZ)}u")
-    d(f"#define NODE_SYNC_TIMEOUT_TICKS {round(0.5 * TICK_HZ)}u   /* BoardNode sync_timeout 0.5 s */")
+    d(f"#define NODE_SYNC_TIMEOUT_TICKS {round(sync_timeout * TICK_HZ)}u   /* BoardNode sync_timeout [s] */")
     d(f"#define NODE_RESYNC_TICKS {round(0.5 * TICK_HZ)}u   /* protocol.Receiver resync_s 0.5 s */")
     d(f"#define NODE_HB_TICKS {round(0.1 * TICK_HZ)}u   /* heartbeat every 100 ms */")
     d(f"#define NODE_STATUS_DIV {proto.divider('BOARD_STATUS')}u")
@@ -155,10 +155,10 @@ class Image:
     stack_usage: tuple[Path, ...]
 
 
-def gen_headers(params: Params, sync: bool) -> Path:
+def gen_headers(params: Params, sync: bool, sync_timeout: float = 0.5) -> Path:
     """Write the two generated headers into a cache directory keyed by their text; returns it."""
     from firmware_model.c_build import cache_dir
-    texts = {"node_config.h": node_config_h(params, sync), "board_coeffs.h": board_coeffs_h(params)}
+    texts = {"node_config.h": node_config_h(params, sync, sync_timeout), "board_coeffs.h": board_coeffs_h(params)}
     h = hashlib.sha256("\0".join(texts[k] for k in sorted(texts)).encode()).hexdigest()[:16]
     d = cache_dir() / f"pil-gen-{h}"
     d.mkdir(parents=True, exist_ok=True)
@@ -169,12 +169,14 @@ def gen_headers(params: Params, sync: bool) -> Path:
     return d
 
 
-def build_image(params: Params | None = None, sync: bool = True) -> Image:
-    """Build (if stale) the firmware ELF for these parameters; raises BuildError / ValueError."""
+def build_image(params: Params | None = None, sync: bool = True, sync_timeout: float = 0.5) -> Image:
+    """Build (if stale) the firmware ELF for these parameters; raises BuildError / ValueError.
+
+    ``sync``: lockstep node (waits up to ``sync_timeout`` [s] for a late setpoint)."""
     from firmware_model.c_build import cross_compile
     params = params or Params()
     check_supported(params)
-    gen = gen_headers(params, sync)
+    gen = gen_headers(params, sync, sync_timeout)
     ld_hash = hashlib.sha256(LINKER_SCRIPT.read_bytes()).hexdigest()[:12]
     r = cross_compile(SOURCES, flags=("-fno-builtin",), include_dirs=(C_DIR, LINK_DIR, TARGET_DIR, gen),
                       name=f"pil-{ld_hash}",

@@ -192,3 +192,103 @@ def format_target(t: dict) -> str:
 
 def _ms(s) -> str:
     return "n/a" if s is None else f"{s * 1e3:.0f} ms"
+
+
+class QemuBoardNode:
+    """The firmware in QEMU behind :class:`BoardNode`'s interface, for the bench's topologies.
+
+    ``QemuBoardNode(bus, params, sync=..., stop_event=...)`` builds the image in the constructor
+    (errors early); :meth:`serve` boots QEMU, bridges ``bus`` (the board's python-can bus, which
+    may be fault-wrapped) to the firmware's UART and returns when ``stop_event`` is set, QEMU
+    stopped.  The attributes the fault campaign and the plugin read (``rx.stats``, ``missing_sp``,
+    ``late_sp``, ``state``, ``wd_trips``, ``wd_log``, ``tx_errors``) are a live view decoded from
+    the BOARD_STATUS pages and BOARD_HEARTBEAT frames the firmware sends (so they lag by up to
+    one status cycle), and the firmware's DIAG figures at the end (``stats()["target"]``).
+    Use it as ``board_factory`` of :class:`hil.bench.runner.Threads`.
+    """
+
+    def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
+                 stop_event: threading.Event | None = None, watchdog_periods: int | None = None,
+                 recover_periods: int | None = None, icount: bool | None = None, **_ignored):
+        from ..wire import protocol as P
+        from . import firmware as fw
+        wd = {k: v for k, v in (("board_periods", watchdog_periods), ("board_recover", recover_periods))
+              if v is not None}
+        self.params = params.replace(watchdog=wd) if wd else params
+        self.image = fw.build_image(self.params, sync=sync, sync_timeout=sync_timeout)
+        self.bus = bus
+        self.stop_event = stop_event or threading.Event()
+        self.icount = sync if icount is None else icount
+        self.proto = P.default_protocol()
+        self.rx = type("Rx", (), {})()
+        self.rx.stats = P.RxStats()
+        self.missing_sp = self.late_sp = self.tx_errors = self.wd_trips = self.wd_zero_cmds = self.steps = 0
+        self.state = P.STATE_BOOT
+        self.wd_log: list[tuple[str, int, str]] = []
+        self.watchdog_periods = self.params.watchdog.board_periods
+        self.recover_periods = self.params.watchdog.board_recover
+        self.qemu = self.link = self.bridge = None
+        self.diag: dict = {}
+        self.lost: str | None = None
+
+    def _on_frame(self, f, t) -> None:
+        from ..wire import protocol as P
+        from . import link as sl
+        self._bridge_on_frame(f, t)
+        try:
+            if f.type == sl.MessageType.STATUS and len(f.payload) == 8:
+                _, page, v = self.proto.unpack("BOARD_STATUS", f.payload)
+                st = self.rx.stats
+                if page == 1:
+                    st.bad_dlc, st.bad_crc, st.stale = v
+                elif page == 2:
+                    st.skipped, st.unknown_id, self.missing_sp = v
+                elif page == 3:
+                    self.late_sp, _, self.steps = v
+            elif f.type == sl.MessageType.HEARTBEAT and len(f.payload) == 4:
+                state = f.payload[1] >> 4
+                if state == P.STATE_FAULT and self.state == P.STATE_RUN:
+                    self.wd_trips += 1
+                    self.wd_log.append(("trip", self.steps, "firmware heartbeat FAULT"))
+                elif state == P.STATE_RUN and self.state == P.STATE_FAULT:
+                    self.wd_log.append(("recover", self.steps, "firmware heartbeat RUN"))
+                elif state == P.STATE_RUN and self.state != P.STATE_RUN:
+                    self.wd_trips, self.wd_log = 0, []
+                self.state = state
+        except (ValueError, KeyError, IndexError):      # a page this view does not know: ignored
+            pass
+
+    def serve(self) -> None:
+        from .bridge import Bridge, SerialBus
+        from .qemu import QemuBoard
+        from . import firmware as fw
+        self.qemu = QemuBoard(self.image.elf, icount_shift=ICOUNT_SHIFT if self.icount else None).start()
+        try:
+            self.qemu.wait_listening()
+            self.link = SerialBus(self.qemu.url, role="host", reconnect_s=0.05, wait=False)
+            self.bridge = Bridge(self.bus, self.link)
+            self._bridge_on_frame = self.link.on_frame
+            self.link.on_frame = self._on_frame
+            self.bridge.start()
+            while not self.stop_event.wait(0.02):
+                if not self.qemu.alive():
+                    self.lost = f"QEMU exited with {self.qemu.proc.returncode}"
+                    break
+        finally:
+            if self.bridge is not None:
+                self.bridge.stop()
+            if self.link is not None:
+                self.diag = fw.decode_diag(self.link.diag_pages)
+                self.link.shutdown()
+            self.qemu.stop()
+
+    def watchdog_report(self) -> dict:
+        from ..wire import protocol as P
+        return {"periods": self.watchdog_periods, "recover_periods": self.recover_periods, "trips": self.wd_trips,
+                "zero_commands": self.diag.get("wd_zero_cmds"), "state": P.STATE_NAMES.get(self.state, "?"),
+                "log": list(self.wd_log), "tx_errors": self.tx_errors}
+
+    def stats(self) -> dict:
+        return {"steps": self.steps, "missing_sp": self.missing_sp, "late_sp": self.late_sp,
+                "rx": self.rx.stats.as_dict(), "tx_errors": self.tx_errors, "watchdog": self.watchdog_report(),
+                "target": target_figures(self.diag, self.icount), "lost": self.lost}

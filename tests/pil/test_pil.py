@@ -69,7 +69,8 @@ def test_pil_run_is_bit_exact(tmp_path, comp):
     assert 50 < fwf["step"]["max"] < 1000 and fwf["node"]["rx_bad_crc"] == 0
     link = fwf["link"]
     assert link["crc_errors"] == link["framing_errors"] == link["replays"] == link["frames_lost"] == 0
-    assert r.target["qemu_exit"] == 0 and r.target["boot_to_hello_s"] < 5.0
+    assert r.target["qemu_exit"] == 0
+    assert r.target["boot_to_hello_s"] is not None and r.target["boot_to_hello_s"] < 5.0, r.bridge["link"]
 
 
 @arm

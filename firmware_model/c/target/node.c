@@ -279,11 +279,24 @@ static void on_setpoint(node_t *n, uint8_t tag, int32_t phi_c)
     n->slot_valid = (uint16_t)(n->slot_valid | (1u << tag));
 }
 
+static void fold_rx(node_rx_stats_t *life, node_rx_stats_t *cur)
+{
+    life->accepted += cur->accepted;
+    life->bad_dlc += cur->bad_dlc;
+    life->bad_crc += cur->bad_crc;
+    life->stale += cur->stale;
+    life->skipped += cur->skipped;
+    life->unknown_id += cur->unknown_id;
+    life->ignored += cur->ignored;
+    cur->accepted = cur->bad_dlc = cur->bad_crc = cur->stale = cur->skipped = cur->unknown_id = cur->ignored = 0;
+}
+
 static void on_host(node_t *n, uint8_t state, uint64_t now)
 {
     int16_t prev = n->host_state;
     n->host_state = (int16_t)state;
     if (state == NODE_STATE_RUN && prev != NODE_STATE_RUN) {
+        fold_rx(&n->rx_life, &n->rx);             /* per-run receive counters, lifetime kept apart */
         board_reset(&n->st);
         n->held = 0;
         n->missing_sp = n->late_sp = n->steps = 0;

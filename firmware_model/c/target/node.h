@@ -56,7 +56,8 @@ typedef struct {
     uint32_t wd_bad, wd_ok, wd_trips, wd_zero_cmds;
     uint64_t wd_t;
     uint64_t t_boot, t_hb;
-    node_rx_stats_t rx;
+    node_rx_stats_t rx;         /* this run's (since the last RUN edge) */
+    node_rx_stats_t rx_life;    /* earlier runs and idle time (hil.bench.node rx_lifetime) */
     uint32_t step_ticks;        /* SysTick ticks of the last board_step (set by the caller's hook) */
 } node_t;
 
