@@ -7,7 +7,7 @@ from tqdm import tqdm
 
 from hil.study.paper import run_study
 from hil.study.summary import _fmt
-from hil.argtypes import out_dir
+from hil.argtypes import int_range, out_dir
 from hil.params import Params
 
 
@@ -19,6 +19,14 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="paper-out", type=out_dir, metavar="DIR", help="output folder (default: paper-out)")
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--reading", metavar="NAME",
+                   help="run the study with another reading of Fig. 5 (hil.study.readings: gated-lag (default), "
+                        "gate-lag, gate-lag-abs, one-channel-lag; docs/fig5-readings.md)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run the batches on Dask: tcp://HOST:8786 (a running `dask scheduler`), or 'local' for "
+                        "an embedded LocalCluster (one worker process per core on 127.0.0.1); default: in this "
+                        "process")
+    p.add_argument("--workers", type=int_range(1, 1024), metavar="N", help="workers of the local cluster")
     p.set_defaults(func=run)
 
 
@@ -30,8 +38,18 @@ def run(args) -> int:
         bar.total = total
         bar.n = done
         bar.refresh()
+    kernel = "vec"
+    if args.reading:
+        from hil.study import readings
+        kernel = readings.kernel(args.reading)
     try:
-        res = run_study(params, args.out, progress=progress, figures=not args.no_figures)
+        if args.scheduler:
+            from hil.study.dask_runner import Cluster
+            with Cluster(None if args.scheduler == "local" else args.scheduler, args.workers) as client:
+                res = run_study(params, args.out, progress=progress, figures=not args.no_figures,
+                                kernel=kernel, client=client)
+        else:
+            res = run_study(params, args.out, progress=progress, figures=not args.no_figures, kernel=kernel)
     finally:
         bar.close()
     s = res["sweep"]

@@ -66,13 +66,54 @@ def standstill_guidance(p: Params) -> np.ndarray:
     return np.full(n, math.radians(STANDSTILL_STEP_DEG))
 
 
-def standstill_pp(batch: list[Params], kernel: str = "vec") -> list[float]:
-    """Standstill test of each scenario: p-p of theta [mdeg] over the last window after a small step."""
+def standstill_pp(batch: list[Params], kernel: str = "vec", client=None) -> list[float]:
+    """Standstill test of each scenario: p-p of theta [mdeg] over the last window after a small step.
+
+    ``client``: a distributed.Client; the scenarios then run on its workers in chunks.
+    """
     if not batch:
         return []
+    if client is not None:
+        return [r for part in _remote(client, _standstill_chunk, batch, kernel) for r in part]
     g = standstill_guidance(batch[0])
     trs = simulate_batch(batch, guidance=g, kernel=kernel)
     return [mx.standstill_pp_mdeg(tr, STANDSTILL_RUN_S - STANDSTILL_WINDOW_S) for tr in trs]
+
+
+#: scenarios per unit of work on Dask (two lane groups of the batch kernel)
+DASK_CHUNK = 32
+
+
+def _worker_kernel(kernel: str) -> str:
+    """On a worker: register a reading's kernel there too (registrations are per process)."""
+    if kernel.startswith("reading-"):
+        from hil.study import readings
+        return readings.kernel(kernel[len("reading-"):])
+    return kernel
+
+
+def _metrics_chunk(scenarios: list[Params], kernel: str, keep: bool) -> tuple[list[dict], list | None]:
+    """Worker side: drive metrics of a chunk (and its traces when ``keep``)."""
+    trs = simulate_batch(scenarios, kernel=_worker_kernel(kernel), threads=1)
+    return [mx.drive_metrics(t) for t in trs], (trs if keep else None)
+
+
+def _standstill_chunk(scenarios: list[Params], kernel: str) -> list[float]:
+    return standstill_pp(scenarios, _worker_kernel(kernel))
+
+
+def _remote(client, fn, scenarios: list[Params], kernel: str, *args, on_done=None) -> list:
+    """fn(chunk, kernel, *args) for chunks of DASK_CHUNK scenarios on ``client``, results in order."""
+    from dask.distributed import as_completed
+    chunks = [scenarios[a:a + DASK_CHUNK] for a in range(0, len(scenarios), DASK_CHUNK)]
+    futs = [client.submit(fn, c, kernel, *args, pure=False) for c in chunks]
+    idx = {f.key: j for j, f in enumerate(futs)}
+    out = [None] * len(futs)
+    for f in as_completed(futs):
+        out[idx[f.key]] = f.result()
+        if on_done:
+            on_done(len(chunks[idx[f.key]]))
+    return out
 
 
 @dataclass
@@ -82,6 +123,7 @@ class Progress:
     report: Callable[[int, int], None] | None = None
     done: int = 0
     kernel: str = "vec"             # hil.sim.loop.KERNELS name (a Fig. 5 reading: hil.study.readings)
+    client: object = None           # a distributed.Client: batches run on its workers (metrics come back)
 
     def batch(self, scenarios: list[Params], **kw) -> list[Trace]:
         base = self.done
@@ -93,14 +135,28 @@ class Progress:
         self.done = base + len(scenarios)
         return trs
 
+    def metrics(self, scenarios: list[Params], keep_traces: bool = False) -> tuple[list[dict], list | None]:
+        """Drive metrics of each scenario (and the traces when ``keep_traces``), here or on the cluster."""
+        if self.client is None:
+            trs = self.batch(scenarios)
+            return [mx.drive_metrics(tr) for tr in trs], (trs if keep_traces else None)
+
+        def done(k: int) -> None:
+            self.done += k
+            if self.report:
+                self.report(self.done, self.total)
+        parts = _remote(self.client, _metrics_chunk, scenarios, self.kernel, keep_traces, on_done=done)
+        ms = [m for p in parts for m in p[0]]
+        return ms, ([t for p in parts for t in p[1]] if keep_traces else None)
+
 
 def find_bias_delta(base: Params, prog: Progress) -> dict:
     """Smallest delta on BIAS_GRID_DEG whose drive shows no self-oscillation (docs/paper-study.md)."""
     cands = [scenario(base, "bias", delta_deg=d) for d in BIAS_GRID_DEG]
     ideal = scenario(base, "ideal")
-    trs = prog.batch([ideal] + cands)
-    res = [mx.drive_metrics(tr)["residual_mdeg"] for tr in trs]
-    ss = standstill_pp([ideal] + cands, prog.kernel)
+    ms, _ = prog.metrics([ideal] + cands)
+    res = [m["residual_mdeg"] for m in ms]
+    ss = standstill_pp([ideal] + cands, prog.kernel, prog.client)
     prog.done += len(cands) + 1
     ok = [(r <= RESIDUAL_FACTOR * res[0]) and (s <= STANDSTILL_FACTOR * ss[0]) for r, s in zip(res[1:], ss[1:])]
     idx = next((j for j, v in enumerate(ok) if v), None)
@@ -114,8 +170,7 @@ def find_bias_delta(base: Params, prog: Progress) -> dict:
 
 def _sweep(base: Params, factor: float, prog: Progress) -> tuple[dict, list[Trace]]:
     batch = [scenario(base, "cross", T=T, backlash_factor=factor) for T in SWEEP_T]
-    trs = prog.batch(batch)
-    ms = [mx.drive_metrics(tr) for tr in trs]
+    ms, trs = prog.metrics(batch)
     out = {"backlash_deg": base.plant.backlash_deg * factor, "T": list(SWEEP_T),
            "eta_el": [m["eta_el"] for m in ms], "eta_reg": [m["eta_reg"] for m in ms],
            "opp_fraction": [m["opp_fraction"] for m in ms],
@@ -131,8 +186,8 @@ def _sweep(base: Params, factor: float, prog: Progress) -> tuple[dict, list[Trac
         lo, hi = SWEEP_T[j - 1], SWEEP_T[j]
         for _ in range(TRANSITION_REFINE):
             mid = 0.5 * (lo + hi)
-            tr, = prog.batch([scenario(base, "cross", T=mid, backlash_factor=factor)])
-            if mx.drive_metrics(tr)["thrust_torques"]:
+            (m,), _ = prog.metrics([scenario(base, "cross", T=mid, backlash_factor=factor)])
+            if m["thrust_torques"]:
                 hi = mid
             else:
                 lo = mid
@@ -142,31 +197,33 @@ def _sweep(base: Params, factor: float, prog: Progress) -> tuple[dict, list[Trac
 
 
 def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], None] | None = None,
-              figures: bool = True, kernel: str = "vec") -> dict:
+              figures: bool = True, kernel: str = "vec", client=None) -> dict:
     """Run the whole study; write results.json, summary.md and figures into ``out_dir``.
 
     ``kernel``: the batch kernel (hil.sim.loop.KERNELS), e.g. a reading of Fig. 5 from
-    :func:`hil.study.readings.kernel`; results["kernel"] records it.
+    :func:`hil.study.readings.kernel`; results["kernel"] records it.  ``client``: a
+    distributed.Client (hil.study.dask_runner.Cluster): the batches run on its workers in chunks of
+    DASK_CHUNK scenarios, with the same numbers (tests/study/test_paper_dask.py).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     n_named = 3 + len(BIAS_MULTIPLES) + len(CROSS_T)
     n_total = 2 * (1 + len(BIAS_GRID_DEG)) + 2 * n_named + 2 * (len(SWEEP_T) + TRANSITION_REFINE)
-    prog = Progress(total=n_total, report=progress, kernel=kernel)
+    prog = Progress(total=n_total, report=progress, kernel=kernel, client=client)
     bias = find_bias_delta(base, prog)
     d0 = bias["delta_deg"] if bias["delta_deg"] is not None else BIAS_GRID_DEG[-1]
     named = [("ideal", scenario(base, "ideal")), ("none", scenario(base, "none")),
              (f"bias delta={d0:g} deg (smallest without self-oscillation)", scenario(base, "bias", delta_deg=d0))]
     named += [(f"bias delta={d0 * k:g} deg", scenario(base, "bias", delta_deg=d0 * k)) for k in BIAS_MULTIPLES]
     named += [(f"cross T={T:g} s", scenario(base, "cross", T=T)) for T in CROSS_T]
-    trs = prog.batch([p for _, p in named])
-    ss = standstill_pp([p for _, p in named], kernel)
+    ms, trs = prog.metrics([p for _, p in named], keep_traces=figures)
+    ss = standstill_pp([p for _, p in named], kernel, client)
     prog.done += len(named)
     scen = []
-    for (name, p), tr, s in zip(named, trs, ss):
+    for (name, p), m, s in zip(named, ms, ss):
         d = describe(p, name)
-        d["metrics"] = mx.drive_metrics(tr)
+        d["metrics"] = m
         d["metrics"]["standstill_pp_mdeg"] = s
         scen.append(d)
     sweep, _ = _sweep(base, 1.0, prog)
@@ -176,7 +233,7 @@ def run_study(base: Params, out_dir: str | Path, progress: Callable[[int, int], 
                "bias_search": bias, "wall_time_s": elapsed,
                "simulated_s_per_scenario": base.guidance.duration_s, "kernel": kernel}
     (out / "results.json").write_text(json.dumps(results, indent=2))
-    traces = {d["name"]: tr for d, tr in zip(scen, trs)}
+    traces = {d["name"]: tr for d, tr in zip(scen, trs or [])}
     if figures:
         from hil.study import figures as paper_figures
         paper_figures.write_all(out, results, traces)

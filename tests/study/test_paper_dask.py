@@ -1,0 +1,19 @@
+"""`backlash-hil paper --scheduler`: the study on a two-worker LocalCluster gives the in-process numbers."""
+import json
+
+from hil.params import Params
+from hil.study import dask_runner as dr
+from hil.study.paper import run_study
+
+
+def _numbers(res: dict) -> dict:
+    return {k: v for k, v in res.items() if k != "wall_time_s"}
+
+
+def test_paper_study_on_two_workers_equals_in_process(tmp_path):
+    base = Params().replace(guidance={"omega_rad_s": 0.5, "periods": 1.0, "steady_periods": 0.5})
+    local = run_study(base, tmp_path / "local", figures=False)
+    with dr.Cluster(None, n_workers=2) as client:
+        remote = run_study(base, tmp_path / "dask", figures=False, client=client)
+    assert _numbers(json.loads(json.dumps(remote))) == _numbers(json.loads(json.dumps(local)))
+    assert local["sweep"]["eta_el"] and all(s["metrics"]["eta_el"] > 0 for s in local["scenarios"])
