@@ -21,9 +21,11 @@ Bad frames are counted by the receiver (:class:`hil.wire.protocol.Receiver`) and
 never raise; a send the bus refuses (e.g. bus-off) is counted in ``tx_errors``.
 
 Feedback watchdog (docs/faults.md): while RUN, the board counts the control
-periods without a valid ``PLANT_FEEDBACK``: the tag gap seen at the next valid
-one, the rejected feedback frames since the last valid one, and (free running,
-``sync=False``) the wall clock in units of Ts.  At ``watchdog_periods`` (N,
+periods without a valid ``PLANT_FEEDBACK``, i.e. time, never frames: the tag gap seen
+at the next valid one, the periods whose own feedback frame came but was rejected (a
+rejected frame with the tag of the next period; replays, duplicates and junk carry no
+time and are only counted by the receiver), and (free running, ``sync=False``) the wall
+clock in units of Ts.  At ``watchdog_periods`` (N,
 default ``params.watchdog.board_periods``) it trips: state FAULT (heartbeat sent at
 once, ``BS_State``), every command is then zero (``CMD_FLAG_WATCHDOG``) and the
 controller is frozen (no step: its integrator and lags keep their values, so
@@ -100,7 +102,7 @@ class BoardNode(Node):
     def _wd_reset(self) -> None:
         self._wd_tag: int | None = None       # tag of the last valid feedback
         self._wd_t: float | None = None       # its arrival (monotonic)
-        self._wd_bad = 0                       # rejected feedback frames since then
+        self._wd_bad = 0                       # periods since then whose feedback came but was rejected
         self._wd_ok = 0                        # consecutive valid feedbacks while in FAULT
 
     # ------------------------------------------------------------------ frames
@@ -120,10 +122,7 @@ class BoardNode(Node):
         r = self.rx.feed(msg)
         if r is None:
             if msg.arbitration_id == self.proto.ID_FEEDBACK and self.watchdog_periods:
-                self._wd_bad += 1
-                if self.state == P.STATE_RUN and self._wd_bad >= self.watchdog_periods:
-                    self._wd_trip(f"{self._wd_bad} invalid feedback frames")
-                self._wd_ok = 0
+                self._wd_rejected(msg)
             return
         name, nib, vals = r
         if name == "PLANT_FEEDBACK":
@@ -143,6 +142,18 @@ class BoardNode(Node):
             self.late_sp += 1            # its cycle has been stepped already
             return
         self.slots[tag] = phi_c
+
+    def _wd_rejected(self, msg) -> None:
+        """A rejected feedback frame is evidence of a period without valid feedback only if it carries the
+        tag of the next period (the plant's own frame, damaged): a replay, a duplicate or junk does not
+        advance the watchdog's time, so they cannot trip it while valid feedback keeps coming."""
+        data = msg.data
+        if self._wd_tag is None or len(data) < 2 or (data[1] >> 4) != (self._wd_tag + 1 + self._wd_bad) & 0xF:
+            return
+        self._wd_bad += 1
+        self._wd_ok = 0
+        if self.state == P.STATE_RUN and self._wd_bad >= self.watchdog_periods:
+            self._wd_trip(f"{self._wd_bad} periods without valid feedback (their frames rejected)")
 
     def _wd_trip(self, reason: str) -> None:
         self.state = P.STATE_FAULT

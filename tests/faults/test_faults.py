@@ -188,7 +188,7 @@ def test_watchdogs_react_after_their_periods_and_release(rows):
     assert a["plant_trip_after"] == 9 and a["stops"][0]["held"]
     a = rows[("corrupt_crc", "PLANT_FEEDBACK", None)].assessment
     assert [e for e, _ in a["board_watchdog"]] == ["trip", "recover"]
-    assert "5 invalid feedback frames" in a["board_watchdog"][0][1]
+    assert "5 periods without valid feedback" in a["board_watchdog"][0][1]
     r = rows[("bus_off", "board", None)]
     a = r.assessment
     assert a["plant_trip_after"] <= 9 and not a["final_plant_off"]

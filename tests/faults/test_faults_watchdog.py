@@ -1,7 +1,7 @@
 """The nodes' watchdogs (hil/bench/board_node.py, hil/bench/plant_node.py; docs/faults.md), node by node.
 
-Board: N = 5 periods without valid feedback (tag gap, rejected feedback frames, or in free running
-the wall clock) -> FAULT, zero commands flagged CMD_FLAG_WATCHDOG; 5 consecutive valid feedbacks ->
+Board: N = 5 periods without valid feedback (tag gap, rejected feedback frames of successive periods,
+or in free running the wall clock) -> FAULT, zero commands flagged CMD_FLAG_WATCHDOG; 5 consecutive valid feedbacks ->
 controller reset, RUN.  Plant: N = 10 cycles without a valid command -> amplifiers disabled (zero
 speed references, FAULT, PS_Faults bit 6); 10 valid commands -> enabled again.
 """
@@ -117,17 +117,34 @@ def test_board_trips_on_a_feedback_gap_sends_zeros_and_recovers(board):
     assert node.stats()["watchdog"]["zero_commands"] == 4
 
 
-def test_board_trips_on_repeated_invalid_feedback_and_a_short_burst_does_not(board):
+def test_board_trips_on_rejected_feedback_of_successive_periods_and_a_short_burst_does_not(board):
     node, bus, f = board
     node.on_frame(f.fb(0, 0))
-    good = bytes(f.fb(1, 0).data)
-    bad = frame(PROTO.ID_FEEDBACK, bytes([good[0] ^ 0xFF]) + good[1:])
-    for _ in range(WATCHDOG_PERIODS - 1):
-        node.on_frame(bad)
-    assert node.state == P.STATE_RUN                  # 4 rejected frames: tolerated
-    node.on_frame(bad)
+    for tag in range(1, WATCHDOG_PERIODS):             # the plant's frames of cycles 1..4, CRC damaged
+        good = bytes(f.fb(tag, 0).data)
+        node.on_frame(frame(PROTO.ID_FEEDBACK, bytes([good[0] ^ 0xFF]) + good[1:]))
+    assert node.state == P.STATE_RUN                  # 4 periods: tolerated
+    good = bytes(f.fb(WATCHDOG_PERIODS, 0).data)
+    node.on_frame(frame(PROTO.ID_FEEDBACK, bytes([good[0] ^ 0xFF]) + good[1:]))
     assert node.state == P.STATE_FAULT and node.rx.stats.bad_crc == WATCHDOG_PERIODS
-    assert "invalid feedback" in node.wd_log[0][2]
+    assert node.wd_log[0][2] == "5 periods without valid feedback (their frames rejected)"
+
+
+def test_replayed_and_junk_feedback_does_not_trip_the_board_while_valid_feedback_flows(board):
+    """Issue 13 item 1: the watchdog measures time without valid feedback, not rejected frames.  Five
+    replays of a valid frame and five corrupt copies of one between every two valid feedbacks used to
+    trip it (they counted as 5 periods); they carry no time."""
+    node, bus, f = board
+    for tag in range(40):
+        fb = f.fb(tag & 15, 100)
+        node.on_frame(f.sp(tag & 15, 5000))
+        node.on_frame(fb)
+        for _ in range(5):
+            node.on_frame(frame(PROTO.ID_FEEDBACK, bytes(fb.data)))                          # replay: stale
+            node.on_frame(frame(PROTO.ID_FEEDBACK, bytes([fb.data[0] ^ 0x5A]) + bytes(fb.data[1:])))  # corrupt
+    assert node.state == P.STATE_RUN and node.wd_trips == 0, node.wd_log
+    assert node.rx.stats.stale == 200 and node.rx.stats.bad_crc == 200
+    assert all(c[2][2] & CMD_FLAG_WATCHDOG == 0 for c in commands(bus))
 
 
 def test_board_wall_clock_watchdog_when_free_running():
