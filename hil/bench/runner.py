@@ -253,7 +253,7 @@ class Processes(Topology):
     def _meeting_point(self, s: Started, out_dir: Path) -> tuple[str, str]:
         from hil.wire.transport import new_udp_channel, start_hub
         if self.transport == "udp":      # a fresh block and per-run secret; the children inherit it (environment)
-            return "udp_loopback", new_udp_channel()
+            return "udp_loopback", new_udp_channel(secret_file=out_dir / "bus.key")
         if self.hub_url is not None:
             return "remote", self.hub_url
         hub = start_hub(log_path=str(out_dir / "hub.log"), rt_priority=self.rt_priority)

@@ -13,7 +13,7 @@ Datagram (little endian)::
 flags: 1 extended, 2 remote, 4 error, 8 FD, 16 bit-rate switch, 32 error-state indicator.
 ``tag``: with a per-bus **secret**, a keyed BLAKE2s (RFC 7693) MAC of everything before it,
 truncated to 8 bytes; without one the datagram ends after the data.  The secret comes from the
-``secret`` keyword (hex), else the environment ``BACKLASH_HIL_UDP_SECRET_<PORT>`` (PORT = the
+``secret`` keyword (hex) or ``secret_file`` (a file holding it), else the environment ``BACKLASH_HIL_UDP_SECRET_<PORT>`` (PORT = the
 block's base; :func:`new_udp_channel` creates one for a bench run and its children inherit
 it), else ``BACKLASH_HIL_UDP_SECRET``; none: an open bus (any local process may join).
 
@@ -37,6 +37,7 @@ import select
 import socket
 import struct
 import time
+from pathlib import Path
 
 import can
 
@@ -88,18 +89,27 @@ def _secret(base: int, secret) -> bytes | None:
     return key
 
 
+def _read_secret_file(path) -> str:
+    try:
+        return Path(path).read_text().strip()
+    except OSError as e:
+        raise ValueError(f"udp_loopback: cannot read the secret file {path}: {e.strerror}") from None
+
+
 class LoopbackUdpBus(can.BusABC):
     """python-can bus over UDP among up to ``slots`` peers on the loopback interface (module doc)."""
 
     def __init__(self, channel: str = "127.0.0.1:47100", slots: int | None = None, rcvbuf: int = 4 << 20,
-                 secret: str | bytes | None = None, receive_own_messages: bool = False, fd: bool = False,
-                 **kwargs):
+                 secret: str | bytes | None = None, secret_file: str | None = None,
+                 receive_own_messages: bool = False, fd: bool = False, **kwargs):
         host, base, ch_slots = parse_channel(channel)
         slots = int(slots if slots is not None else ch_slots if ch_slots is not None else 4)
         if ch_slots is not None and slots != ch_slots:
             raise ValueError(f"udp_loopback: slots={slots} disagrees with the channel {channel!r}")
         if not 2 <= slots <= 64 or not 1024 <= base <= 65535 - slots:
             raise ValueError(f"udp_loopback needs 2..64 slots above port 1024, got {channel!r}, slots={slots}")
+        if secret is None and secret_file is not None:
+            secret = _read_secret_file(secret_file)
         self._key = _secret(base, secret)
         fam = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = self._bind(fam, host, base, slots, rcvbuf)
@@ -224,10 +234,8 @@ class LoopbackUdpBus(can.BusABC):
                 msg = self._decode(pkt, src)
                 if msg is not None:
                     return msg, False
-            if deadline is not None:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None, False
+            if deadline is not None:          # a dropped datagram: go on with what is queued, up to the deadline
+                left = max(0.0, deadline - time.monotonic())
 
     def _kernel_drops(self, anc) -> None:
         for level, kind, val in anc:
@@ -259,15 +267,23 @@ def free_udp_block(slots: int = 4, lo: int = 40000, hi: int = 60000) -> int:
     raise RuntimeError("no free block of UDP ports on 127.0.0.1")
 
 
-def new_udp_channel(slots: int = 6, *, authenticated: bool = True) -> str:
+def new_udp_channel(slots: int = 6, *, authenticated: bool = True, secret_file=None) -> str:
     """A channel ``"127.0.0.1:BASE+SLOTS"`` on a free block, with a fresh secret for it.
 
     The secret (32 random bytes) goes into this process's environment as
     ``BACKLASH_HIL_UDP_SECRET_<BASE>``: every bus this process or its children open on the
     block authenticates with it, and a process that was not handed it cannot inject.  The
     default 6 slots leave room for three observers besides the plant, board and host.
+    ``secret_file``: also write the secret there (mode 0600), for observers the user starts
+    (``--bus-kwargs secret_file=PATH``).
     """
     base = free_udp_block(slots)
     if authenticated:
-        os.environ[f"{SECRET_ENV}_{base}"] = secrets.token_hex(32)
+        key = secrets.token_hex(32)
+        os.environ[f"{SECRET_ENV}_{base}"] = key
+        if secret_file is not None:
+            fd = os.open(secret_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            os.fchmod(fd, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(key + "\n")
     return f"{LOOPBACK}:{base}+{slots}"

@@ -217,3 +217,42 @@ def test_loopback_urls_pass_and_the_cli_has_allow_remote():
     args = ap.parse_args(["-i", "slcan", "-c", "socket://192.0.2.2:5000"])
     with pytest.raises(ValueError, match="--allow-remote"):
         T.bus_from_args(args)
+
+
+def test_an_observer_joins_an_authenticated_channel_with_the_secret_file(tmp_path):
+    key = tmp_path / "bus.key"
+    ch = U.new_udp_channel(slots=6, secret_file=key)
+    base = U.parse_channel(ch)[1]
+    assert oct(key.stat().st_mode & 0o777) == "0o600"
+    saved = os.environ.pop(f"{U.SECRET_ENV}_{base}")            # the observer is not a child of the runner
+    try:
+        with pytest.raises(ValueError, match="cannot read the secret file"):
+            T.make_bus(interface="udp_loopback", channel=ch, secret_file=str(tmp_path / "nope"))
+        observer = T.make_bus(interface="udp_loopback", channel=ch, secret_file=str(key))
+        stranger = T.make_bus(interface="udp_loopback", channel=ch)
+        node = T.make_bus(interface="udp_loopback", channel=ch, secret=saved)
+        try:
+            node.send(_frame(0x100))
+            stranger.send(_frame(0x666))
+            assert observer.recv(2.0).arbitration_id == 0x100
+            assert observer.recv(0.3) is None and observer.rx_stats["foreign"] == 1
+        finally:
+            _close([observer, stranger, node])
+    finally:
+        os.environ[f"{U.SECRET_ENV}_{base}"] = saved
+        del os.environ[f"{U.SECRET_ENV}_{base}"]
+
+
+def test_a_frame_queued_behind_dropped_datagrams_is_returned_by_one_nonblocking_recv():
+    base, (a, b) = _buses(2, secret=KEY)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(50):
+            s.sendto(_datagram(), ("127.0.0.1", b.port))          # foreign: outside the block
+        a.send(_frame(0x77))
+        time.sleep(0.2)
+        r = b.recv(0.0)
+        assert r is not None and r.arbitration_id == 0x77 and b.rx_stats["foreign"] == 50
+    finally:
+        s.close()
+        _close([a, b])
