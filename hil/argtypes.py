@@ -47,6 +47,27 @@ def positive_float(text: str) -> float:
     return v
 
 
+#: the longest timeout or duration a flag takes [s]: about 11.6 days (longer is a typo, and 1e300 overflows
+#: the kernel's time_t in a wait)
+MAX_SECONDS = 1e6
+
+
+def seconds(text: str) -> float:
+    """A timeout or duration in seconds: finite, > 0 and at most MAX_SECONDS."""
+    v = positive_float(text)
+    if v > MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_SECONDS:g} s, got {text!r}")
+    return v
+
+
+def milliseconds(text: str) -> float:
+    """A timeout or duration in milliseconds: finite, > 0 and at most MAX_SECONDS * 1000."""
+    v = positive_float(text)
+    if v > MAX_SECONDS * 1e3:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_SECONDS * 1e3:g} ms, got {text!r}")
+    return v
+
+
 def nonneg_float(text: str) -> float:
     """A finite float >= 0."""
     v = _float(text)

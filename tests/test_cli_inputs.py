@@ -40,6 +40,9 @@ def assert_one_line_refusal(rc, err, needle):
     (["plant", "--status-every", "0"], "--status-every"),             # was ZeroDivisionError traceback
     (["plant", "--cmd-timeout", "nan"], "--cmd-timeout"),             # was accepted; the run died later
     (["plant", "--cmd-timeout", "-1"], "--cmd-timeout"),
+    (["plant", "--cmd-timeout", "1e300"], "--cmd-timeout"),           # was OverflowError (time_t) in the plant
+    (["board", "--idle-timeout", "1e300"], "--idle-timeout"),
+    (["bridge", "--reconnect-ms", "1e300"], "--reconnect-ms"),
     (["board", "--rt-priority", "0"], "--rt-priority"),
     (["run", "--lead", "0"], "--lead"),
     (["run", "--max-miss-rate", "inf"], "--max-miss-rate"),
@@ -143,6 +146,8 @@ def test_interface_choices_are_the_accepted_ones():
     (T.finite_float, ["0", "-1.5", "1e300"], ["nan", "inf", "-inf", "x", ""]),
     (T.positive_float, ["1e-9", "3"], ["0", "-1", "nan", "inf"]),
     (T.nonneg_float, ["0", "2"], ["-1e-9", "nan"]),
+    (T.seconds, ["1e-3", "1e6"], ["0", "1e300", "1.1e6", "nan"]),
+    (T.milliseconds, ["0.5", "1e9"], ["0", "1e300", "-1"]),
     (T.fraction, ["0", "1", "0.5"], ["1.01", "-0.1", "nan"]),
     (T.positive_int, ["1", "99999"], ["0", "-1", "1.5", "nan", "0x10"]),
     (T.nonneg_int, ["0"], ["-1"]),

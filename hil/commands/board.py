@@ -1,7 +1,7 @@
 """``backlash-hil board``: the integer firmware model as a CAN node."""
 from __future__ import annotations
 
-from hil.argtypes import positive_float, positive_int, priority
+from hil.argtypes import positive_int, priority, seconds
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
@@ -20,12 +20,12 @@ def add_parser(sub) -> None:
     p.add_argument("--params", metavar="TOML", help="parameter file (default: built-in defaults)")
     p.add_argument("--sync", action="store_true",
                    help="wait for the setpoint of each cycle (lockstep benches) instead of holding the last one")
-    p.add_argument("--sync-timeout", type=positive_float, default=0.5, metavar="S",
+    p.add_argument("--sync-timeout", type=seconds, default=0.5, metavar="S",
                    help="--sync: hold the last setpoint after S seconds (default 0.5)")
     p.add_argument("--runs", type=positive_int, metavar="N", help="exit after N runs (default: until SIGINT/SIGTERM)")
     p.add_argument("--rt-priority", type=priority, metavar="P",
                    help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
-    p.add_argument("--idle-timeout", type=positive_float, metavar="S", help="exit after S seconds without any frame")
+    p.add_argument("--idle-timeout", type=seconds, metavar="S", help="exit after S seconds without any frame")
     p.add_argument("--impl", choices=("python", "c"), default="python",
                    help="board implementation: the Python integer model (default) or the native C port")
     p.set_defaults(func=run)

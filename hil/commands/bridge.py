@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> None:
-    from hil.argtypes import out_file, positive_float, serial_port
+    from hil.argtypes import milliseconds, out_file, seconds, serial_port
     from hil.wire.transport import add_bus_arguments
     p = sub.add_parser(
         "bridge", help="relay between a CAN bus and a board on a UART (serial link protocol)",
@@ -26,13 +26,13 @@ def add_parser(sub) -> None:
                    help="UART rate [bit/s] (default: the smallest standard rate the link budget needs at "
                         "the control period; see --budget)")
     p.add_argument("--params", metavar="TOML", help="parameter file (the control period sets the budget)")
-    p.add_argument("--silence-ms", type=positive_float, default=50.0,
+    p.add_argument("--silence-ms", type=milliseconds, default=50.0,
                    help="report the board silent after this long without a frame while feedback flows "
                         "(default: 50)")
-    p.add_argument("--reconnect-ms", type=positive_float, default=200.0,
+    p.add_argument("--reconnect-ms", type=milliseconds, default=200.0,
                    help="retry interval when the port is gone (default: 200)")
-    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--report-every", type=positive_float, default=None, metavar="S",
+    p.add_argument("--duration", type=seconds, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--report-every", type=seconds, default=None, metavar="S",
                    help="log the statistics every S seconds")
     p.add_argument("--stats-json", type=out_file, metavar="FILE", help="write the final statistics as JSON")
     p.add_argument("--log", type=out_file, metavar="FILE", help="also write the log to FILE")

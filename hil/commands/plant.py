@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from hil.wire import protocol as P
-from hil.argtypes import out_file, positive_float, positive_int, priority
+from hil.argtypes import milliseconds, out_file, positive_int, priority, seconds
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
@@ -27,14 +27,14 @@ def add_parser(sub) -> None:
                         "count deadline misses (default: lockstep)")
     p.add_argument("--status-every", type=positive_int, metavar="N",
                    help="send a PLANT_STATUS page every N cycles (default: DBC cycle time)")
-    p.add_argument("--cmd-timeout", type=positive_float, default=1.0, metavar="S",
+    p.add_argument("--cmd-timeout", type=seconds, default=1.0, metavar="S",
                    help="lockstep: give up waiting for a command after S seconds (default 1)")
-    p.add_argument("--cmd-deadline-ms", type=positive_float, metavar="MS",
+    p.add_argument("--cmd-deadline-ms", type=milliseconds, metavar="MS",
                    help="realtime: command deadline after the cycle start (default 0.8 Ts)")
     p.add_argument("--autostart", action="store_true", help="start a run at once, without a host")
     p.add_argument("--cycles", type=positive_int, metavar="N", help="end each run after N cycles")
     p.add_argument("--runs", type=positive_int, metavar="N", help="exit after N runs (default: serve until SIGINT/SIGTERM)")
-    p.add_argument("--idle-timeout", type=positive_float, metavar="S", help="exit after S seconds without a run")
+    p.add_argument("--idle-timeout", type=seconds, metavar="S", help="exit after S seconds without a run")
     p.add_argument("--rt-priority", type=priority, metavar="P",
                    help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
     p.add_argument("--stats", type=out_file, metavar="JSON", help="write counters and timing of the last run to this file")

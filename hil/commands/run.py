@@ -5,7 +5,7 @@ from firmware_model.design import COMPENSATORS
 
 import sys
 
-from hil.argtypes import finite_float, fraction, int_range, out_dir, positive_float, positive_int, priority
+from hil.argtypes import finite_float, fraction, int_range, out_dir, positive_float, positive_int, priority, seconds
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args
@@ -62,7 +62,7 @@ def add_parser(sub) -> None:
     p.add_argument("--attach", action="store_true",
                    help="do not start nodes: use the bus from -i/-c/-b, CAN_* environment or config file")
     p.add_argument("--out", default="hil-run", type=out_dir, metavar="DIR", help="output folder (default: ./hil-run)")
-    p.add_argument("--start-timeout", type=positive_float, default=20.0, metavar="S",
+    p.add_argument("--start-timeout", type=seconds, default=20.0, metavar="S",
                    help="--attach: wait S seconds for the plant and board heartbeats (default 20)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
