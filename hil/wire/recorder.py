@@ -96,7 +96,7 @@ def _open_writer(path: Path, channel: str):
         return can.CanutilsLogWriter(path, channel=channel)
     try:
         return can.Logger(path)
-    except ImportError as e:
+    except (ImportError, NotImplementedError) as e:
         raise ValueError(f"cannot write {path}: {e} (.mf4 needs `pip install asammdf`)") from None
 
 

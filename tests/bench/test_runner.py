@@ -116,3 +116,45 @@ def test_commands_keep_their_cycle_across_a_long_board_bus_off():
     ks = [c[0] for c in run.record.cmd]
     assert ks == sorted(ks) and ks[-1] == 999
     assert not set(range(601, 640)) & set(ks)          # the board was off the bus: no command of those cycles
+
+
+def _procs_with(text: str) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if text in cmd:
+                out.append(int(d))
+    return out
+
+
+def test_the_nodes_die_with_a_killed_run(tmp_path):
+    """Issue 13 item 5: after SIGKILL of `run` the plant and board were orphaned for minutes."""
+    import signal
+    import subprocess
+    import sys
+    out = tmp_path / "killed"
+    run = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "--cycles", "500000", "--no-record",
+                            "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and len(_procs_with(str(out / "params.toml"))) < 2:
+            time.sleep(0.1)
+        children = _procs_with(str(out / "params.toml"))
+        assert len(children) == 2, "plant and board did not start"
+        time.sleep(1.0)
+        run.send_signal(signal.SIGKILL)
+        run.wait(10)
+        t_end = time.monotonic() + 10
+        while time.monotonic() < t_end and _procs_with(str(out / "params.toml")):
+            time.sleep(0.1)
+        left = _procs_with(str(out / "params.toml"))
+    finally:
+        for pid in _procs_with(str(out / "params.toml")):
+            os.kill(pid, signal.SIGKILL)
+        if run.poll() is None:
+            run.kill()
+    assert not left, f"orphans: {left}"
