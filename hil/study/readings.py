@@ -154,3 +154,29 @@ def run_all(base, out_dir, names=None, progress=None) -> dict:
         scores[name] = sc
     (out / "readings.json").write_text(json.dumps(scores, indent=2))
     return scores
+
+
+def table(scores: dict) -> str:
+    """Markdown: one row per claim, one column per reading, and the TOGETHER line."""
+    names = list(scores)
+    claims_ = list(next(iter(scores.values()))["verdicts"])
+    lines = ["| claim | " + " | ".join(f"`{n}`" for n in names) + " |", "|---|" + "---|" * len(names)]
+    for c in claims_:
+        lines.append(f"| {c} | " + " | ".join(scores[n]["verdicts"][c] for n in names) + " |")
+    lines.append("| **reproduced** | " + " | ".join(f"{scores[n]['reproduced']} of {scores[n]['claims']}"
+                                                   for n in names) + " |")
+    lines.append("| **Figs. 7-10 together** | " + " | ".join("yes" if scores[n]["together"] else "no"
+                                                            for n in names) + " |")
+    return "\n".join(lines)
+
+
+def collect(out_dir) -> dict:
+    """Scores of the studies already in out_dir/<reading>/results.json (as run_all wrote them)."""
+    import json
+    from pathlib import Path
+    out = {}
+    for name in READINGS:
+        f = Path(out_dir) / name / "results.json"
+        if f.exists():
+            out[name] = score(json.loads(f.read_text()))
+    return out
