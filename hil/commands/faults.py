@@ -40,6 +40,10 @@ def add_parser(sub) -> None:
     p.add_argument("--channel", help="python-can channel (default: a private virtual channel)")
     p.add_argument("--out", default="faults-out", type=out_dir, metavar="DIR", help="output folder (default ./faults-out)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--board", choices=("model", "qemu-m4"), default="model",
+                   help="model: the integer board node; qemu-m4: the C board as firmware on QEMU's Cortex-M4 "
+                        "behind the serial bridge (the per-message kinds only: the faults act on the board's "
+                        "frames where they enter and leave the link; docs/pil.md)")
     p.set_defaults(func=run)
 
 
@@ -75,6 +79,12 @@ def run(args) -> int:
     faults = [parse_fault(s) for s in args.fault] if args.fault else default_campaign(args.start, args.length)
     if args.only:
         faults = [f for f in faults if f.kind in args.only]
+    board_kw = {}
+    if args.board == "qemu-m4":
+        from hil.faults.injection import MESSAGE_KINDS
+        from hil.serial.pil import QemuBoardNode
+        faults = [f for f in faults if f.kind in MESSAGE_KINDS]
+        board_kw["board_factory"] = QemuBoardNode
     if not faults:
         raise ValueError("no fault selected")
     t0 = time.monotonic()
@@ -83,7 +93,7 @@ def run(args) -> int:
         if not args.quiet:
             print(f"[{i + 1}/{n}] {f.describe()} ({f.rate_text()})", file=sys.stderr, flush=True)
     kw = dict(interface=args.interface, channel=args.channel,
-              board_watchdog=args.board_watchdog, plant_watchdog=args.plant_watchdog)
+              board_watchdog=args.board_watchdog, plant_watchdog=args.plant_watchdog, **board_kw)
     base, rows = campaign(params, faults, n_cycles=args.cycles, seed=args.seed, progress=progress, **kw)
     print(format_table(rows))
     print(f"({len(rows) + 1} runs of {args.cycles} cycles in {time.monotonic() - t0:.1f} s; "

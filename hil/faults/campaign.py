@@ -32,7 +32,7 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
               interface: str = "virtual", channel: str | None = None, cmd_timeout: float = 0.05,
               sync_timeout: float = 0.005, board_watchdog: int | None = None,
               plant_watchdog: int | None = None, report: bool = False, lead: int = 4,
-              baseline: "FaultRun | None" = None) -> FaultRun:
+              baseline: "FaultRun | None" = None, board_factory=None) -> FaultRun:
     """One lockstep run with ``faults`` (a :class:`FaultPlan` or a list of :class:`Fault`).
 
     Plant, board and harness run as threads, each on its own bus of ``interface``/``channel``
@@ -40,7 +40,8 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
     ``cmd_timeout`` [s]: how long the lockstep plant waits for a command before it counts
     it missing (short, so a campaign of lost frames stays quick).  ``board_watchdog`` /
     ``plant_watchdog``: watchdog periods (None: ``params.watchdog``).  ``baseline``: the
-    fault-free run of the same parameters, for :func:`assess`.
+    fault-free run of the same parameters, for :func:`assess`.  ``board_factory``: another board
+    node (``hil.serial.pil.QemuBoardNode``: the firmware on QEMU, ``faults --board qemu-m4``).
     """
     plan = faults if isinstance(faults, FaultPlan) else FaultPlan(faults, seed=seed)
     clock = CycleClock()
@@ -50,6 +51,7 @@ def run_fault(params, faults, *, n_cycles: int = 2400, seed: int = 1, out_dir: s
         wrappers[role] = FaultyBus(bus, plan, role, clock)
         return wrappers[role]
     topo = Threads(interface, channel or f"faults-{os.getpid()}-{time.monotonic_ns()}", bus_wrapper=wrap,
+                   board_factory=board_factory,
                    plant_kw=dict(cmd_timeout=cmd_timeout, watchdog_periods=plant_watchdog),
                    board_kw=dict(sync_timeout=sync_timeout, watchdog_periods=board_watchdog), switch_interval=None)
     probe = Probe()
