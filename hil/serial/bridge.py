@@ -144,7 +144,7 @@ def open_port(url: str, baudrate: int, timeout: float = POLL_S, write_timeout: f
         p = PtyPort()
         p.timeout, p.write_timeout = timeout, write_timeout
         return p
-    if url.startswith("socket://"):
+    if "://" in url:                  # socket://, rfc2217://, ...: loopback only unless --allow-remote
         from hil.wire.transport import check_loopback_url
         check_loopback_url(url)
     port = serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout)

@@ -57,9 +57,18 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = N
                         "~/can.conf, /etc/can.conf, ~/.canrc, then CAN_* environment)")
     g.add_argument(f"{opt}can-context", dest=f"{dest}can_context", metavar="NAME", default=None,
                    help="section of the python-can config file (python-can 'context')")
-    g.add_argument(f"{opt}allow-remote", dest=f"{dest}allow_remote", action="store_true",
-                   help="let URL-based transports (ws://, socket://, rfc2217://, socketcand host=...) reach "
-                        "hosts other than the loopback interface (default: refused)")
+    g.add_argument(f"{opt}allow-remote", dest=f"{dest}allow_remote", action=_AllowRemote, nargs=0, default=False,
+                   help="let URL-based transports (ws://, socket://, rfc2217://, a --serial URL, socketcand "
+                        "host=...) reach hosts other than the loopback interface (default: refused)")
+
+
+class _AllowRemote(argparse.Action):
+    """``--allow-remote``: true on the namespace, and ``BACKLASH_HIL_ALLOW_REMOTE=1`` for this process and its
+    children, so that every URL check (the bus, a ``--serial`` URL, the nodes a runner starts) honours it."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, True)
+        os.environ[ALLOW_REMOTE_ENV] = "1"
 
 
 def bus_config_from_args(args: argparse.Namespace, *, prefix: str | None = None) -> dict:

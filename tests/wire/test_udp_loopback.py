@@ -207,16 +207,18 @@ def test_every_url_transport_refuses_non_loopback_hosts(cfg):
     T.check_bus_hosts(cfg, allow_remote=True)                 # the explicit opt-in lifts the rule
 
 
-def test_loopback_urls_pass_and_the_cli_has_allow_remote():
+def test_loopback_urls_pass_and_the_cli_has_allow_remote(monkeypatch):
+    monkeypatch.setenv(T.ALLOW_REMOTE_ENV, "0")           # restored (removed) after the test
     for url in ("socket://127.0.0.1:5000", "rfc2217://localhost:1", "ws://[::1]:5/", "loop://"):
         T.check_loopback_url(url)
     ap = argparse.ArgumentParser()
     T.add_bus_arguments(ap)
-    args = ap.parse_args(["-i", "slcan", "-c", "socket://192.0.2.2:5000", "--allow-remote"])
-    assert T.bus_config_from_args(args)["_allow_remote"] is True
     args = ap.parse_args(["-i", "slcan", "-c", "socket://192.0.2.2:5000"])
+    assert T.bus_config_from_args(args)["_allow_remote"] is False
     with pytest.raises(ValueError, match="--allow-remote"):
         T.bus_from_args(args)
+    args = ap.parse_args(["-i", "slcan", "-c", "socket://192.0.2.2:5000", "--allow-remote"])
+    assert T.bus_config_from_args(args)["_allow_remote"] is True
 
 
 def test_an_observer_joins_an_authenticated_channel_with_the_secret_file(tmp_path):
@@ -256,3 +258,16 @@ def test_a_frame_queued_behind_dropped_datagrams_is_returned_by_one_nonblocking_
     finally:
         s.close()
         _close([a, b])
+
+
+def test_a_serial_url_off_loopback_is_refused_and_allow_remote_reaches_it(monkeypatch):
+    from hil.serial.bridge import open_port
+    monkeypatch.setenv(T.ALLOW_REMOTE_ENV, "0")           # restored (removed) after the test
+    for url in ("rfc2217://192.0.2.2:4000", "socket://192.0.2.2:4000"):
+        with pytest.raises(ValueError, match="--allow-remote"):
+            open_port(url, 115200)
+    ap = argparse.ArgumentParser()
+    T.add_bus_arguments(ap)
+    ap.parse_args(["--allow-remote"])
+    assert os.environ[T.ALLOW_REMOTE_ENV] == "1"            # every later check of this process honours it
+    T.check_loopback_url("rfc2217://192.0.2.2:4000")
