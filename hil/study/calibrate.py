@@ -87,7 +87,8 @@ class _Scale:
         lo = np.where(self.log, np.log(np.where(self.log, self.lo, 1.0)), self.lo)
         hi = np.where(self.log, np.log(np.where(self.log, self.hi, 1.0)), self.hi)
         a = lo + U * (hi - lo)
-        return np.clip(np.where(self.log, np.exp(a), a), self.lo, self.hi)
+        with np.errstate(over="ignore"):       # exp of the linear columns is computed, then discarded
+            return np.clip(np.where(self.log, np.exp(np.where(self.log, a, 0.0)), a), self.lo, self.hi)
 
 
 def _surrogate_round(sc: _Scale, X: np.ndarray, Y: np.ndarray, seed: int) -> np.ndarray:
