@@ -273,6 +273,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "bus_load": P.bus_load(Ts=params.controller.Ts).as_dict(),
         "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
         "cycle_reanchors": [list(r) for r in rec.reanchors],
+        "cycle_reanchors_refused": [list(r) for r in rec.reanchors_refused],
         "params": params.to_dict(),
     }
     res["_series"] = series

@@ -59,6 +59,7 @@ class HostRecord:
     # under the lost count (k -> counts the board received for cycle k)
     sp_streamed: dict = field(default_factory=dict)
     reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
+    reanchors_refused: list = field(default_factory=list)   # (host cycle, cycles claimed, PS_Cycle): no silence
 
 
 class Host(Node):
@@ -296,6 +297,10 @@ class Host(Node):
             self._snap = [ks, vals[0], vals[1]]
             if k_fb >= 0:
                 lost = ((ks - k_fb) >> 4) << 4 if ks - k_fb >= 16 else 0
+                if lost and not self._silence_matches(rec, lost):
+                    rec.reanchors_refused.append((k_fb, lost, vals[2]))
+                    self._snap = None            # its cycle number is not believable: drop the snapshot
+                    return False
                 if lost:
                     self._last_cmd_k = self._reanchor(rec, self._since, self._cmd_i0, lost, self._last_cmd_k,
                                                       self._sp_next, ks)
@@ -325,6 +330,31 @@ class Host(Node):
             rec.board_state = nib
         return False
 
+    @staticmethod
+    def _silence(rec: HostRecord, since: list) -> tuple[int, float, float]:
+        """The longest pause between the feedback frames filed since the last agreeing ``PS_Cycle``:
+        (first cycle after it, the pause [s], the median feedback interval [s]) by bus time stamps."""
+        fb = rec.fb
+        g, best, dts = (since[0] if since else 0), 0.0, []
+        for a, b in zip(since, since[1:]):
+            dt = fb[b][1] - fb[a][1] if a in fb and b in fb else 0.0
+            if not math.isfinite(dt):
+                dt = 0.0
+            dts.append(dt)
+            if dt > best:
+                best, g = dt, b
+        dts.sort()
+        return g, best, (dts[len(dts) // 2] if dts else 0.0)
+
+    def _silence_matches(self, rec: HostRecord, lost: int) -> bool:
+        """A re-anchor by ``lost`` cycles needs a matching silence on the bus: a pause of at least half of
+        ``lost`` typical feedback intervals (and of 8).  A ``PS_Cycle`` far ahead without one (a spoofed
+        or corrupted status frame) is refused and counted (``HostRecord.reanchors_refused``)."""
+        _g, pause, typical = self._silence(rec, self._since)
+        if typical <= 0.0:
+            return pause > 0.0
+        return pause >= max(8.0, 0.5 * lost) * typical
+
     def _reanchor(self, rec: HostRecord, since: list, cmd_i0: int, lost: int, last_cmd_k: int,
                   sp_next: int, ks: int) -> int:
         """The plant's ``PS_Cycle`` says the count is ``lost`` (a multiple of 16) cycles behind: move.
@@ -339,13 +369,7 @@ class Host(Node):
         corrected command count.
         """
         fb, cmd = rec.fb, rec.cmd
-        g = since[0] if since else 0
-        if len(since) >= 2:
-            best = -math.inf
-            for a, b in zip(since, since[1:]):
-                dt = fb[b][1] - fb[a][1] if a in fb and b in fb else 0.0
-                if dt > best:
-                    best, g = dt, b
+        g = self._silence(rec, since)[0]
         for k in sorted((k for k in since if k >= g and k in fb), reverse=True):
             fb[k + lost] = fb.pop(k)
         for i in range(cmd_i0, len(cmd)):

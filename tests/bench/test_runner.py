@@ -158,3 +158,37 @@ def test_the_nodes_die_with_a_killed_run(tmp_path):
         if run.poll() is None:
             run.kill()
     assert not left, f"orphans: {left}"
+
+
+class SpoofedCycle:
+    """Wraps the plant's bus: its 50th PLANT_STATUS page 0 says PS_Cycle + 20000 (valid CRC and counter)."""
+
+    def __init__(self, bus):
+        self.bus, self.pages0 = bus, 0
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id == PROTO.ID_STATUS:
+            ctr, page, vals = PROTO.unpack("PLANT_STATUS", bytes(msg.data))
+            if page == 0:
+                self.pages0 += 1
+                if self.pages0 == 50:
+                    vals = (vals[0], vals[1], (vals[2] + 20000) & 0xFFFF)
+                    msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                      data=PROTO.pack("PLANT_STATUS", ctr, 0, vals))
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+    def shutdown(self):
+        self.bus.shutdown()
+
+
+def test_a_cycle_number_far_ahead_without_a_silence_does_not_re_anchor(tmp_path):
+    """Issue 13 item 3: one status frame with PS_Cycle + 20000 re-anchored the host by 19,968 cycles."""
+    res = run_bench(Params(), Threads(bus_wrapper=lambda b, role: SpoofedCycle(b) if role == "plant" else b),
+                    tmp_path, n_cycles=1200, record=False, report=False)
+    r = res.results
+    assert r["cycle_reanchors"] == [] and len(r["cycle_reanchors_refused"]) == 1
+    assert r["cycle_reanchors_refused"][0][1] == 20000            # the cycles the spoof claimed lost
+    assert res.passed, r["checks"]
