@@ -13,6 +13,8 @@ import math
 import os
 from typing import Callable
 
+#: python-can interfaces the bench refuses (``hil.wire.transport.make_bus`` says why): never offered
+REFUSED_INTERFACES = ("udp_multicast",)
 #: SCHED_FIFO priorities on Linux (sched_get_priority_min/max(SCHED_FIFO))
 RT_PRIORITY_MIN, RT_PRIORITY_MAX = 1, 99
 
@@ -197,4 +199,15 @@ def in_file(text: str) -> str:
         raise argparse.ArgumentTypeError(f"file not found: {text}")
     if not os.path.isfile(text):
         raise argparse.ArgumentTypeError(f"{text} is not a regular file")
+    return text
+
+
+def can_interface(text: str) -> str:
+    """A python-can interface name the bench accepts (python-can's list plus udp_loopback, less the refused)."""
+    import can
+
+    import hil.wire.transport  # noqa: F401  (registers udp_loopback with python-can)
+    ok = sorted(set(can.VALID_INTERFACES) - set(REFUSED_INTERFACES))
+    if text not in ok:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an interface the bench accepts (one of {', '.join(ok)})")
     return text

@@ -11,6 +11,8 @@ import importlib
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
+from hil.argtypes import REFUSED_INTERFACES
+
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = [
     "hil.commands.simulate",
@@ -21,10 +23,6 @@ COMMANDS = [
     "hil.commands.bridge", "hil.commands.pil",
     "hil.commands.faults",
 ]
-
-
-#: python-can interfaces the bench refuses (``hil.wire.transport.make_bus`` says why): not offered by ``-i``
-REFUSED_INTERFACES = ("udp_multicast",)
 
 
 class Parser(argparse.ArgumentParser):
@@ -83,6 +81,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ValueError, OSError, can.CanError) as e:
         print(f"backlash-hil {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:       # expected only when an expected error caused it (e.g. a node's bus failed)
+        if not isinstance(e.__cause__, (ValueError, OSError, can.CanError)):
+            raise
+        print(f"backlash-hil {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"backlash-hil {args.command}: interrupted", file=sys.stderr)

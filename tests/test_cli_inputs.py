@@ -54,6 +54,8 @@ def assert_one_line_refusal(rc, err, needle):
     (["equiv", "--json", "/"], "--json"),
     (["faults", "--board-watchdog", "-3"], "--board-watchdog"),
     (["plant", "-i", "udp_multicast"], "udp_multicast"),               # offered, then refused, before
+    (["faults", "--interface", "udp_multicast"], "--interface"),        # was a RuntimeError traceback
+    (["faults", "--interface", "nonsense"], "--interface"),
 ])
 def test_bad_flags_are_refused_in_one_line(argv, needle, capsys):
     assert_one_line_refusal(*cli(argv, capsys)[::2], needle)
@@ -107,6 +109,25 @@ def test_expected_errors_inside_a_command_are_one_line(capsys, monkeypatch):
     monkeypatch.setattr(vc, "run", boom)                  # add_parser sets func=run when main builds the parser
     rc, _, err = cli(["vectors", "--out", "x.csv"], capsys)
     assert_one_line_refusal(rc, err, "/root/out.csv: Permission denied")
+
+
+def test_a_runtime_error_caused_by_an_expected_error_is_one_line_others_are_bugs(capsys, monkeypatch):
+    import hil.commands.vectors as vc
+
+    def node_crash(args):
+        try:
+            raise OSError(97, "Address family not supported by protocol")
+        except OSError as e:
+            raise RuntimeError(f"a node crashed under faults: {e!r}") from e
+    monkeypatch.setattr(vc, "run", node_crash)
+    rc, _, err = cli(["vectors", "--out", "x.csv"], capsys)
+    assert_one_line_refusal(rc, err, "a node crashed under faults")
+
+    def bug(args):
+        raise RuntimeError("a bug")
+    monkeypatch.setattr(vc, "run", bug)
+    with pytest.raises(RuntimeError, match="a bug"):
+        main(["vectors", "--out", "x.csv"])
 
 
 def test_version_is_the_package_version(capsys):

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from hil.argtypes import nonneg_int, out_dir, positive_int
+from hil.argtypes import can_interface, nonneg_int, out_dir, positive_int
 from hil.params import Params
 
 
@@ -36,7 +36,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=1, help="random seed of the fault draws (default 1)")
     p.add_argument("--board-watchdog", type=nonneg_int, metavar="N", help="board watchdog periods (default 5; 0 off)")
     p.add_argument("--plant-watchdog", type=nonneg_int, metavar="N", help="plant watchdog periods (default 10; 0 off)")
-    p.add_argument("--interface", default="virtual", help="python-can interface (default virtual)")
+    p.add_argument("--interface", default="virtual", type=can_interface, help="python-can interface (default virtual)")
     p.add_argument("--channel", help="python-can channel (default: a private virtual channel)")
     p.add_argument("--out", default="faults-out", type=out_dir, metavar="DIR", help="output folder (default ./faults-out)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
