@@ -7,11 +7,18 @@ Prints us per call for the frames of one control cycle (BOARD_COMMAND, PLANT_FEE
 multiplexed one (PLANT_STATUS page 2), the best of 5 repeats, and the cantools encode of the same
 frame for scale.  The struct layouts are built from the DBC at load time; this measures that the
 hot path did not get slower for it.
+
+Then the ``udp_loopback`` transport, open and authenticated (per-bus secret, keyed BLAKE2s tag):
+CPU time per frame to send (to 3 peers) and to receive a queued frame, and two-thread ping-pong
+round trips/s (best of 3); and the tag itself against hmac-sha256.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -66,7 +73,61 @@ def main(argv=None) -> int:
                 proto.encode_cantools(name, i & 15, nib, vals)
         print(f"{name:<16} {best_us(pack, args.n):>8.3f} {best_us(unpack, args.n):>9.3f} "
               f"{best_us(feed, args.n):>8.3f} {best_us(ref, max(1, args.n // 100), 2):>11.1f}")
+    bench_udp()
     return 0
+
+
+def bench_udp(n: int = 3000) -> None:
+    from hil.wire.udp_loopback import LoopbackUdpBus, free_udp_block
+    msg = can.Message(arbitration_id=0x110, data=bytes(7), is_extended_id=False)
+    print(f"\nudp_loopback  {'send/us CPU':>11} {'recv/us CPU':>11} {'ping-pong/s':>11}")
+    for label, kw in (("open", {}), ("authenticated", {"secret": "ab" * 32})):
+        best_s = best_r = float("inf")
+        best_pp = 0.0
+        for _ in range(3):
+            base = free_udp_block(4)
+            a, b = (LoopbackUdpBus(channel=f"127.0.0.1:{base}", **kw) for _ in range(2))
+            try:
+                t0 = time.process_time()
+                for _ in range(n):
+                    a.send(msg)
+                t1 = time.process_time()
+                for _ in range(n):
+                    b.recv(1.0)
+                t2 = time.process_time()
+                best_s, best_r = min(best_s, (t1 - t0) / n * 1e6), min(best_r, (t2 - t1) / n * 1e6)
+                best_pp = max(best_pp, _pingpong(a, b, n))
+            finally:
+                a.shutdown()
+                b.shutdown()
+        print(f"{label:<13} {best_s:>11.2f} {best_r:>11.2f} {best_pp:>11.0f}")
+    key, body = b"k" * 32, bytes(30)
+    tag = best_us(lambda k: [hashlib.blake2s(body, key=key, digest_size=8).digest() for _ in range(k)], 50_000)
+    ref = best_us(lambda k: [hmac.digest(key, body, "sha256")[:8] for _ in range(k)], 50_000)
+    print(f"tag of a 30-byte datagram: keyed BLAKE2s-64 {tag:.2f} us, hmac-sha256/64 {ref:.2f} us")
+
+
+def _pingpong(a, b, n: int) -> float:
+    stop = threading.Event()
+
+    def echo():
+        while not stop.is_set():
+            m = b.recv(0.1)
+            if m is not None and m.arbitration_id == 0x100:
+                b.send(can.Message(arbitration_id=0x101, data=m.data, is_extended_id=False))
+    t = threading.Thread(target=echo, daemon=True)
+    t.start()
+    ping = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            a.send(ping)
+            while (r := a.recv(2.0)) is not None and r.arbitration_id != 0x101:
+                pass
+        return n / (time.perf_counter() - t0)
+    finally:
+        stop.set()
+        t.join()
 
 
 if __name__ == "__main__":
