@@ -271,3 +271,34 @@ def test_a_serial_url_off_loopback_is_refused_and_allow_remote_reaches_it(monkey
     ap.parse_args(["--allow-remote"])
     assert os.environ[T.ALLOW_REMOTE_ENV] == "1"            # every later check of this process honours it
     T.check_loopback_url("rfc2217://192.0.2.2:4000")
+
+
+def test_two_can_logger_observers_join_a_run_channel_beside_three_nodes(tmp_path):
+    """python-can's own tool as observers: 3 bench buses + 2 ``python -m can.logger`` on one run channel."""
+    key = tmp_path / "bus.key"
+    ch = U.new_udp_channel(secret_file=key)
+    base = U.parse_channel(ch)[1]
+    nodes = [T.make_bus(interface="udp_loopback", channel=ch) for _ in range(3)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(U.SECRET_ENV)}
+    logs = [tmp_path / f"obs{i}.log" for i in (1, 2)]
+    procs = [subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "udp_loopback", "-c", ch,
+                               "--bus-kwargs", f"secret_file={key}", "-f", str(f)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for f in logs]
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not all(f.exists() for f in logs):   # the loggers are up
+            time.sleep(0.2)
+        time.sleep(1.0)
+        for i in range(50):
+            nodes[i % 3].send(_frame(0x100 + i))
+        time.sleep(1.0)
+    finally:
+        for p in procs:
+            p.send_signal(2)
+        for p in procs:
+            p.wait(30)
+        _close(nodes)
+        del os.environ[f"{U.SECRET_ENV}_{base}"]
+    for f in logs:
+        ids = [int(line.split()[2].split("#")[0], 16) for line in f.read_text().splitlines()]
+        assert sorted(ids) == [0x100 + i for i in range(50)]
