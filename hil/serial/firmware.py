@@ -20,6 +20,7 @@ field stops the build with a message instead of producing a wrong image.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import subprocess
 from dataclasses import dataclass
@@ -33,7 +34,10 @@ C_DIR = ROOT / "firmware_model" / "c"
 LINK_DIR = C_DIR / "link"
 TARGET_DIR = C_DIR / "target"
 LINKER_SCRIPT = TARGET_DIR / "link.ld"
-SOURCES = (C_DIR / "board.c", LINK_DIR / "link.c", TARGET_DIR / "node.c", TARGET_DIR / "uart.c",
+#: the C board's sources (board.c, board.h, fixedpoint.h); $BACKLASH_PIL_BOARD_DIR points elsewhere
+#: (another checkout, a port under test)
+BOARD_DIR = Path(os.environ.get("BACKLASH_PIL_BOARD_DIR") or C_DIR)
+SOURCES = (BOARD_DIR / "board.c", LINK_DIR / "link.c", TARGET_DIR / "node.c", TARGET_DIR / "uart.c",
            TARGET_DIR / "startup.c", TARGET_DIR / "vec.c", TARGET_DIR / "main.c")
 #: SysTick clock of mps2-an386 (QEMU: 25 MHz processor clock)
 TICK_HZ = 25_000_000
@@ -125,7 +129,7 @@ def node_config_h(params: Params, sync: bool, sync_timeout: float = 0.5) -> str:
 
 def c_modes() -> dict[str, int]:
     """Compensator codes the C board implements (``BOARD_COMP_*`` in board.h)."""
-    text = (C_DIR / "board.h").read_text()
+    text = (BOARD_DIR / "board.h").read_text()
     return {m.group(1).lower(): int(m.group(2)) for m in re.finditer(r"#define\s+BOARD_COMP_(\w+)\s+(\d+)", text)}
 
 
@@ -178,7 +182,7 @@ def build_image(params: Params | None = None, sync: bool = True, sync_timeout: f
     check_supported(params)
     gen = gen_headers(params, sync, sync_timeout)
     ld_hash = hashlib.sha256(LINKER_SCRIPT.read_bytes()).hexdigest()[:12]
-    r = cross_compile(SOURCES, flags=("-fno-builtin",), include_dirs=(C_DIR, LINK_DIR, TARGET_DIR, gen),
+    r = cross_compile(SOURCES, flags=("-fno-builtin",), include_dirs=(BOARD_DIR, LINK_DIR, TARGET_DIR, gen),
                       name=f"pil-{ld_hash}",
                       link=["-T", str(LINKER_SCRIPT), "-nostdlib", "-nostartfiles", "-Wl,--gc-sections", "-lgcc"])
     img = Image(Path(r["elf"]), gen, sync, tuple(r["objects"]), tuple(r["stack_usage"]))

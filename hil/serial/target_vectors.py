@@ -18,8 +18,9 @@ from . import link as sl
 VEC_LOAD, VEC_STEP, VEC_OUT, VEC_ACK = 0x70, 0x71, 0x72, 0x73
 STEPS_PER_FRAME = 4
 WINDOW = 8                     # VEC_STEP frames in flight
-_OUT = struct.Struct("<hhiiiiqqqI")
-_OUT_NAMES = ("w1", "w2", "theta", "v", "th1", "th2", "x_acc", "acc1", "acc2", "sat")
+_OUT = struct.Struct("<hhiiiiqqqII")
+_OUT_NAMES = ("w1", "w2", "theta", "v", "th1", "th2", "x_acc", "acc1", "acc2", "sat", "insns")
+NOT_MEASURED = 0xFFFFFFFF      # insns of a step run with board_step_i64 (inputs beyond int32)
 _I64 = (-(1 << 63), (1 << 63) - 1)
 
 

@@ -14,16 +14,13 @@
 #include "node.h"
 #include "node_config.h"
 #include "target_diag.h"
+#include "systick.h"
 #include "uart.h"
 #include "vec.h"
 
-#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
-#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
-#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
 #define SCB_ICSR (*(volatile uint32_t *)0xE000ED04u)
 #define ICSR_PENDSTSET (1u << 26)
 #define ICSR_PENDSTCLR (1u << 25)
-#define SYST_PERIOD (NODE_TICK_HZ / 10u)          /* reload: a wrap every 100 ms wakes the loop for the heartbeat */
 
 #define X_ENUM(n) D_##n,
 enum { TARGET_DIAG_FIELDS(X_ENUM) D_COUNT };
@@ -36,12 +33,6 @@ static uint32_t last_cvr;
 static uint64_t now_ticks;
 static uint32_t unknown_type, bad_hello;
 
-/* Ticks from SysTick value a to the later value b (it counts down, period SYST_PERIOD). */
-static uint32_t systick_delta(uint32_t a, uint32_t b)
-{
-    return a >= b ? a - b : a + SYST_PERIOD - b;
-}
-
 /* SysTick (processor clock) extended to 64 bit; called at least once per 100 ms wrap. */
 static uint64_t now(void)
 {
@@ -49,11 +40,6 @@ static uint64_t now(void)
     now_ticks += systick_delta(last_cvr, c);
     last_cvr = c;
     return now_ticks;
-}
-
-static uint32_t ticks_to_insn(uint32_t d)
-{
-    return (uint32_t)(((uint64_t)d * 40u + 512u) >> 10);      /* -icount shift=10: 1024 ns/insn, 40 ns/tick */
 }
 
 static void send(void *ctx, uint8_t type, const uint8_t *data, uint8_t len)
@@ -68,15 +54,8 @@ static void send(void *ctx, uint8_t type, const uint8_t *data, uint8_t len)
 __attribute__((noipa)) void node_step_hook(board_state_t *st, const board_coeffs_t *k, int64_t phi_c,
                                            int64_t phi_l, int16_t *w1, int16_t *w2)
 {
-    uint32_t t0, t1, insn, bin;
-    __asm__ volatile("" ::: "memory");
-    t0 = SYST_CVR;
-    __asm__ volatile("" ::: "memory");
-    board_step_i64(st, k, phi_c, phi_l, w1, w2);
-    __asm__ volatile("" ::: "memory");
-    t1 = SYST_CVR;
-    __asm__ volatile("" ::: "memory");
-    insn = ticks_to_insn(systick_delta(t0, t1));
+    uint32_t insn, bin;
+    SYSTICK_MEASURE(insn, board_step_i64(st, k, phi_c, phi_l, w1, w2));
     diag[D_step_insn_last] = insn;
     if (diag[D_steps_measured] == 0u || insn < diag[D_step_insn_min]) {
         diag[D_step_insn_min] = insn;

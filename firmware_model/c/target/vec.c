@@ -2,6 +2,7 @@
 #include "vec.h"
 
 #include "board.h"
+#include "systick.h"
 
 #define VEC_PAGE 40u
 #define VEC_PAGES ((uint32_t)((sizeof(board_coeffs_t) + VEC_PAGE - 1u) / VEC_PAGE))
@@ -50,12 +51,43 @@ static uint32_t sat_sum(const board_state_t *s)
            s->lag1.sat_acc + s->lag2.sat_acc + s->sat_th1 + s->sat_th2 + s->sat_w1 + s->sat_w2;
 }
 
+/* The same call as board_step with an empty body (one `bx lr`): the measuring window's own cost. */
+__attribute__((noipa)) static void empty_step(board_state_t *st, const board_coeffs_t *k, int32_t phi_c,
+                                              int32_t phi_l, int16_t *w1, int16_t *w2)
+{
+    (void)st;
+    (void)k;
+    (void)phi_c;
+    (void)phi_l;
+    (void)w1;
+    (void)w2;
+}
+
+static int fits32(int64_t v)
+{
+    return v >= INT32_MIN && v <= INT32_MAX;
+}
+
+/* int32 inputs: board_step, measured (instructions of the call, entry to return, as unicorn counts
+ * them: window - empty window + the empty body's one instruction); wider: board_step_i64, not measured. */
+static uint32_t run_step(int64_t c, int64_t l, int16_t *w1, int16_t *w2)
+{
+    uint32_t m, e;
+    if (!fits32(c) || !fits32(l)) {
+        board_step_i64(&vst, &vk, c, l, w1, w2);
+        return 0xFFFFFFFFu;
+    }
+    SYSTICK_MEASURE(e, empty_step(&vst, &vk, (int32_t)c, (int32_t)l, w1, w2));
+    SYSTICK_MEASURE(m, board_step(&vst, &vk, (int32_t)c, (int32_t)l, w1, w2));
+    return m + 1u - e;
+}
+
 static void step(const uint8_t *p, vec_send_fn send)
 {
     uint8_t d[VEC_OUT_LEN];
-    uint32_t i = 0;
+    uint32_t i = 0, insn;
     int16_t w1, w2;
-    board_step_i64(&vst, &vk, get_i64(p), get_i64(p + 8), &w1, &w2);
+    insn = run_step(get_i64(p), get_i64(p + 8), &w1, &w2);
     put(d, &i, (uint64_t)(uint16_t)w1, 2u);
     put(d, &i, (uint64_t)(uint16_t)w2, 2u);
     put(d, &i, (uint64_t)(uint32_t)vst.theta, 4u);
@@ -66,6 +98,7 @@ static void step(const uint8_t *p, vec_send_fn send)
     put(d, &i, (uint64_t)vst.lag1.acc, 8u);
     put(d, &i, (uint64_t)vst.lag2.acc, 8u);
     put(d, &i, sat_sum(&vst), 4u);
+    put(d, &i, insn, 4u);
     send(VEC_T_OUT, d, VEC_OUT_LEN);
 }
 
