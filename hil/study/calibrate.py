@@ -97,6 +97,8 @@ def _surrogate_round(sc: _Scale, X: np.ndarray, Y: np.ndarray, seed: int) -> np.
     from scipy.optimize import differential_evolution
     U = sc.to_unit(X)
     ok = np.all(np.isfinite(Y), axis=1)
+    if ok.sum() < len(sc.names) + 1:          # too few points for the RBF's linear tail: sample at random
+        return sc.from_unit(np.random.default_rng(seed).random(len(sc.names)))
     rbf = RBFInterpolator(U[ok], Y[ok], kernel="thin_plate_spline", smoothing=1e-6)
     res = differential_evolution(lambda u: float(objective(rbf(u[None, :]))[0]), [(0.0, 1.0)] * len(sc.names),
                                  seed=seed, tol=1e-8, maxiter=300, polish=True)
@@ -109,7 +111,6 @@ def run(base: Params, out_dir, method: str = "surrogate", bounds: dict | None = 
         progress: bool = True, fit_path: str | Path | None = "params/paper-fit.toml") -> dict:
     """Search; write calibration.json (best set, outputs, residual per claim, conflicts) and, when
     every claim is met, ``fit_path`` (TOML of the found parameters)."""
-    from scipy.stats import qmc
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     b = sens.check_bounds(bounds)
@@ -118,8 +119,18 @@ def run(base: Params, out_dir, method: str = "surrogate", bounds: dict | None = 
     if method not in ("surrogate", "de"):
         raise ValueError(f"unknown method {method!r}; use surrogate or de")
 
-    def ev(X, desc):
-        return sens.evaluate(base, names, X, out, chunk_size, scheduler, n_workers, progress, desc)
+    from hil.study.dask_runner import INPROCESS, Cluster
+    with Cluster(scheduler, n_workers) as client:
+        X, Y = _search(base, out, sc, method, design, rounds, samples_npz, popsize, maxiter, seed,
+                       lambda X, desc: sens.evaluate(base, names, X, out, chunk_size, INPROCESS if client is None
+                                                     else None, n_workers, progress, desc, client=client))
+    return _report(out, base, names, X, Y, method, fit_path)
+
+
+def _search(base, out, sc, method, design, rounds, samples_npz, popsize, maxiter, seed, ev):
+    """The search itself (see the module docstring); ``ev(X, desc)`` evaluates samples. Returns (X, Y)."""
+    from scipy.stats import qmc
+    names = sc.names
     Xs, Ys = [], []
     if samples_npz:
         with np.load(samples_npz) as z:
@@ -147,8 +158,7 @@ def run(base: Params, out_dir, method: str = "surrogate", bounds: dict | None = 
             return list(objective(Yp))
         differential_evolution(lambda u: 0.0, [(0.0, 1.0)] * len(names), popsize=popsize, maxiter=maxiter,
                                seed=seed, workers=batch_map, updating="deferred", polish=False, tol=0.0)
-    X, Y = np.concatenate(Xs), np.concatenate(Ys)
-    return _report(out, base, names, X, Y, method, fit_path)
+    return np.concatenate(Xs), np.concatenate(Ys)
 
 
 def _report(out: Path, base: Params, names, X, Y, method, fit_path) -> dict:

@@ -272,11 +272,12 @@ def draw_samples(prob: dict, method: str, n: int, levels: int, seed: int) -> np.
 
 def evaluate(base: Params, names: list[str], X: np.ndarray, out_dir, chunk_size: int = 4,
              scheduler: str | None = None, n_workers: int | None = None, progress: bool = True,
-             desc: str = "samples") -> np.ndarray:
+             desc: str = "samples", client=None) -> np.ndarray:
     """Y (len(X), len(OUTPUTS)) for the samples X, in chunks of ``chunk_size`` samples on Dask.
 
     Checkpointed under out_dir/chunks/<tag> (tag: study version, base parameters, names, X and
-    chunk size), so a rerun of the same call recomputes only missing chunks.
+    chunk size), so a rerun of the same call recomputes only missing chunks.  ``client``: an
+    open distributed.Client to use instead of starting one from ``scheduler``.
     """
     from pathlib import Path
     from hil.study.dask_runner import run_chunks, run_tag
@@ -287,7 +288,7 @@ def evaluate(base: Params, names: list[str], X: np.ndarray, out_dir, chunk_size:
     tag = run_tag(STUDY_VERSION, bd, list(names), X, chunk_size)
     chunks = [(bd, list(names), X[a:a + chunk_size]) for a in range(0, len(X), chunk_size)]
     res = run_chunks(evaluate_chunk, chunks, Path(out_dir) / "chunks", tag, scheduler=scheduler,
-                     n_workers=n_workers, progress=progress, desc=desc)
+                     client=client, n_workers=n_workers, progress=progress, desc=desc)
     return np.concatenate([r["Y"] for r in res]) if res else np.empty((0, len(OUTPUTS)))
 
 

@@ -59,3 +59,15 @@ def test_scale_round_trips_inside_the_bounds():
     X = sc.from_unit(np.random.default_rng(0).random((20, len(sc.names))))
     assert np.all(X >= sc.lo) and np.all(X <= sc.hi)
     assert np.allclose(sc.from_unit(sc.to_unit(X)), X, rtol=1e-12)
+
+
+def test_calibrate_reports_each_claim_from_the_model(tmp_path):
+    base = Params().replace(guidance={"periods": 1.0, "steady_periods": 0.5})
+    fit = tmp_path / "fit.toml"
+    res = cal.run(base, tmp_path, design=3, rounds=1, bounds={"guidance.omega_rad_s": (0.45, 0.5)},
+                  scheduler="inprocess", progress=False, fit_path=fit)
+    assert res["evaluated"] == 4 and set(res["claims"]) == set(cal.CLAIMS)
+    y = np.array([res["outputs"][o] for o in sens.OUTPUTS])
+    assert [d["residual"] for d in res["claims"].values()] == pytest.approx(list(cal.residuals(y)[0]))
+    assert res["found"] == fit.exists() == all(d["met"] for d in res["claims"].values())
+    assert (tmp_path / "calibration.json").exists() and Params.load(tmp_path / "best.toml")
