@@ -40,15 +40,17 @@ import functools
 import struct
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Mapping
 
 from hil.wire import layout as _layout
 from hil.wire.busload import BusLoad, BusLoadRow, bus_load, frame_bits  # noqa: F401  (re-exported)
+from hil.wire.dbc import DBC_PATH, TAG_MOD, data_ids as _data_ids, load_database  # noqa: F401  (re-exported)
+from hil.wire.e2e import crc8_h2f, e2e_p2_crc  # noqa: F401  (re-exported)
 
-DBC_PATH = Path(__file__).with_name("backlash.dbc")
+__all__ = ["DBC_PATH", "TAG_MOD", "COUNTER_SAT", "load_database", "crc8_h2f", "e2e_p2_crc", "FrameSpec", "Protocol",
+           "default_protocol", "name_prefix", "wrap24", "sat_u16", "Sender", "RxStats", "Receiver", "tag_ahead",
+           "frame_bits", "BusLoad", "BusLoadRow", "bus_load"]
 
-TAG_MOD = 16          # cycle tags and alive counters run modulo 16 (4-bit fields)
 COUNTER_SAT = 0xFFFF  # diagnostic counters saturate here on the wire
 
 
@@ -60,97 +62,6 @@ def __getattr__(name: str):
             globals()[name] = consts[name]
             return consts[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-# ----------------------------------------------------------------------------------------------
-# CRC-8H2F (AUTOSAR), table driven
-# ----------------------------------------------------------------------------------------------
-_POLY = 0x2F
-
-
-def _make_table() -> tuple[int, ...]:
-    t = []
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = ((c << 1) ^ _POLY) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        t.append(c)
-    return tuple(t)
-
-
-_CRC_TABLE = _make_table()
-
-
-def crc8_h2f(data: bytes | bytearray | memoryview, crc: int = 0xFF) -> int:
-    """CRC-8H2F without final xor: returns the register after ``data``, starting from ``crc``."""
-    t = _CRC_TABLE
-    for b in data:
-        crc = t[crc ^ b]
-    return crc
-
-
-def e2e_p2_crc(body: bytes | bytearray | memoryview, data_id: int) -> int:
-    """AUTOSAR E2E profile 2 CRC of a frame whose bytes 1..DLC-1 are ``body``.
-
-    CRC-8H2F (init 0xFF, final xor 0xFF) over ``body`` then ``data_id``; equal to
-    ``cantools.autosar.compute_profile2_crc(b"\\0" + body, data_id)``.
-    """
-    t = _CRC_TABLE
-    crc = 0xFF
-    for b in body:
-        crc = t[crc ^ b]
-    return t[crc ^ data_id] ^ 0xFF
-
-
-# ----------------------------------------------------------------------------------------------
-# the DBC
-# ----------------------------------------------------------------------------------------------
-# ----------------------------------------------------------------------------------------------
-# the DBC
-# ----------------------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=4)
-def load_database(path: str | None = None):
-    """Load the bench DBC with cantools (cached).  ``path`` defaults to the packaged file.
-
-    Each message also gets cantools' AUTOSAR E2E properties (profile 2, its DataID list),
-    so ``cantools.autosar.check_profile2_crc(data, db.get_message_by_name(...))`` works.
-    """
-    import cantools   # imported lazily: nodes that only use the codec do not pay for it
-    p = Path(path) if path else DBC_PATH
-    if not p.is_file():
-        raise FileNotFoundError(f"DBC file not found: {p}")
-    db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
-    _attach_e2e(db)
-    return db
-
-
-def _data_ids(m) -> tuple[int, ...]:
-    attr = m.dbc.attributes.get("E2E_DataIDList") if m.dbc else None
-    if attr is None:
-        raise ValueError(f"DBC message {m.name} lacks the E2E_DataIDList attribute")
-    try:
-        ids = tuple(int(x, 0) for x in str(attr.value).split(","))
-    except ValueError:
-        ids = ()
-    if len(ids) != TAG_MOD or not all(0 <= i <= 255 for i in ids):
-        raise ValueError(f"DBC message {m.name}: E2E_DataIDList needs 16 byte values")
-    return ids
-
-
-def _attach_e2e(db) -> None:
-    """cantools' AUTOSAR E2E properties on every message that has an ``E2E_DataIDList``."""
-    from cantools.database.can.formats.arxml.end_to_end_properties import AutosarEnd2EndProperties
-    from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
-    for m in db.messages:
-        if m.dbc is None or "E2E_DataIDList" not in m.dbc.attributes or m.autosar is not None:
-            continue
-        e2e = AutosarEnd2EndProperties()
-        e2e.category = "Profile2"
-        e2e.data_ids = list(_data_ids(m))
-        e2e.payload_length = m.length
-        spec = AutosarMessageSpecifics()
-        spec._e2e = e2e
-        m.autosar = spec
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,10 @@ import can
 from hil.wire.udp_loopback import (LOOPBACK, LoopbackUdpBus, free_udp_block,  # noqa: F401  (re-exported)
                                    new_udp_channel, parse_channel)
 
+__all__ = ["LOOPBACK", "ALLOW_REMOTE_ENV", "HOST_KWARGS", "add_bus_arguments", "bus_config_from_args", "make_bus",
+           "bus_from_args", "check_bus_hosts", "check_loopback_url", "url_host", "describe_bus", "set_rt_priority",
+           "LoopbackUdpBus", "free_udp_block", "new_udp_channel", "parse_channel", "Hub", "start_hub", "serve_hub"]
+
 ALLOW_REMOTE_ENV = "BACKLASH_HIL_ALLOW_REMOTE"
 
 
