@@ -181,3 +181,78 @@ def test_the_dbc_loads_strictly_and_cantools_decodes_the_flag_bits():
     dec = db.decode_message(PROTO.ID_COMMAND, data)
     assert dec["CMD_Flags_SpHeld"] == 1 and dec["CMD_Flags_Watchdog"] == 1 and dec["CMD_Flags_SatW1"] == 0
     assert dec["CMD_W1"] == pytest.approx(749.977, abs=1e-3) and dec["CMD_W2"] == pytest.approx(-749.977, abs=1e-3)
+
+
+class _Capture:
+    """A bus that keeps what a node sends."""
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+
+    def recv(self, timeout=None):
+        return None
+
+    def shutdown(self):
+        pass
+
+
+def _swapped_protocol() -> Protocol:
+    """The DBC with the first and last field of PLANT_DIAG page 0 and BOARD_STATUS page 1 swapped."""
+    text = DBC_PATH.read_text()
+    for a, b in (("PD_BadDlc m0 : 16|", "PD_Stale m0 : 48|"), ("BS_BadDlc m1 : 16|", "BS_Stale m1 : 48|")):
+        a2, b2 = a.replace("16|", "48|"), b.replace("48|", "16|")
+        assert a in text and b in text
+        text = text.replace(a, "@@A").replace(b, "@@B").replace("@@A", a2).replace("@@B", b2)
+    return _proto_from(text)
+
+
+def test_the_nodes_pages_and_the_analysis_go_by_signal_name(monkeypatch):
+    """Reorder fields in the DBC: the nodes' frames still decode (cantools) to the right counters, and the
+    analysis reads them back under the right report keys (positional code would swap them)."""
+    from hil.bench import analysis, board_node, plant_node
+    from hil.bench.host import HostRecord
+    proto = _swapped_protocol()
+    assert proto.fields("PLANT_DIAG", 0) == ("PD_Stale", "PD_BadCrc", "PD_BadDlc")
+    params = Params()
+    plant = plant_node.PlantNode(_Capture(), params, proto=proto)
+    plant.rx.stats.bad_dlc, plant.rx.stats.stale = 3, 7
+    board = board_node.BoardNode(_Capture(), params, proto=proto)
+    board.rx.stats.bad_dlc, board.rx.stats.stale = 5, 11
+    for page in (0, 1, 2):
+        plant._diag(page)
+    for page in (0, 1, 2, 3):
+        board._status(page)
+    rec = HostRecord(n_cycles=1, setpoints=[0])
+    for m in plant.bus.sent + board.bus.sent:
+        dec = proto.db.decode_message(m.arbitration_id, bytes(m.data), decode_choices=False)
+        if "PD_BadDlc" in dec:
+            assert (dec["PD_BadDlc"], dec["PD_Stale"]) == (3, 7)
+        if "BS_BadDlc" in dec:
+            assert (dec["BS_BadDlc"], dec["BS_Stale"]) == (5, 11)
+        name = proto.by_id[m.arbitration_id].name
+        _c, nib, vals = proto.unpack(name, bytes(m.data))
+        (rec.plant_diag if name == "PLANT_DIAG" else rec.board_status)[nib] = vals
+    monkeypatch.setattr(P, "default_protocol", lambda: proto)
+    nodes = analysis.node_counters(rec)
+    assert (nodes["plant"]["bad_dlc"], nodes["plant"]["stale"]) == (3, 7)
+    assert (nodes["board"]["bad_dlc"], nodes["board"]["stale"]) == (5, 11)
+    assert nodes["plant"]["clock"] == "lockstep"
+
+
+def test_the_status_clamp_is_the_dbc_range():
+    """Narrow PS_I1's range in the DBC: the plant clips the current there and flags it."""
+    from hil.bench import plant_node
+    text = DBC_PATH.read_text().replace("PS_I1 m0 : 16|16@1- (0.01,0) [-327.68|327.67]",
+                                        "PS_I1 m0 : 16|16@1- (0.01,0) [-1|1]")
+    proto = _proto_from(text)
+    node = plant_node.PlantNode(_Capture(), Params(), proto=proto)
+
+    class S:
+        i1, i2, u1, u2, w_load, tau_g1, tau_g2 = 2.5, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0
+    data = node._status(0, (S, 0, 0))
+    assert proto.unpack("PLANT_STATUS", data)[2][:2] == (100, 50)           # 2.5 A clipped to 1.00 A
+    faults = proto.unpack("PLANT_STATUS", node._status(2, (S, 0, 0)))[2][2]
+    assert faults & P.FAULT_CLIPPED
