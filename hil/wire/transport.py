@@ -128,8 +128,8 @@ def check_bus_hosts(cfg: dict, *, allow_remote: bool = False) -> None:
     ch = cfg.get("channel")
     if isinstance(ch, str) and "://" in ch:
         check_loopback_url(ch, allow_remote=allow_remote)
-    elif cfg.get("interface") == "remote" and ch is not None:
-        check_loopback_url(str(ch), allow_remote=allow_remote)
+    elif cfg.get("interface") == "remote" and ch is not None:      # a bare host:port
+        check_loopback_url(f"ws://{ch}", allow_remote=allow_remote, what=f"remote channel {ch!r}")
     for key in HOST_KWARGS:
         if cfg.get(key) not in (None, ""):
             check_loopback_url(f"{cfg.get('interface')}://{cfg[key]}", allow_remote=allow_remote,

@@ -200,6 +200,7 @@ def test_ipv6_loopback_is_served_or_named_never_all_ports_taken():
     dict(interface="socketcand", channel="vcan0", host="192.0.2.2", port=29536),
     dict(interface="remote", channel="ws://[2001:db8::1]:54701/"),
     dict(interface="slcan", channel="socket://example.org:5000"),
+    dict(interface="remote", channel="10.0.0.5:54701"),
 ])
 def test_every_url_transport_refuses_non_loopback_hosts(cfg):
     with pytest.raises(ValueError, match="loopback.*--allow-remote"):
