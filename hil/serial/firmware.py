@@ -44,10 +44,15 @@ TICK_HZ = 25_000_000
 #: link type of the firmware's diagnostics frames (board -> host, link-local)
 DIAG_TYPE = 0x7E
 #: the struct layouts node.c packs and unpacks by hand (checked against hil.wire.protocol)
-_NODE_LAYOUTS = {("PLANT_FEEDBACK", None): "<BBI", ("HOST_SETPOINT", None): "<BBi",
-                 ("HOST_HEARTBEAT", None): "<BBH", ("BOARD_COMMAND", None): "<BBhhB",
-                 ("BOARD_STATUS", 0): "<BBBBHH", ("BOARD_STATUS", 1): "<BBHHH", ("BOARD_STATUS", 2): "<BBHHH",
-                 ("BOARD_STATUS", 3): "<BBHHH", ("BOARD_HEARTBEAT", None): "<BBH"}
+_NODE_LAYOUTS = {("PLANT_FEEDBACK", None): ("<BBI", ("FB_LoadPos",)),
+                 ("HOST_SETPOINT", None): ("<BBi", ("SP_PhiC",)),
+                 ("HOST_HEARTBEAT", None): ("<BBH", ("HH_Uptime",)),
+                 ("BOARD_COMMAND", None): ("<BBhhB", ("CMD_W1", "CMD_W2", "CMD_Flags")),
+                 ("BOARD_STATUS", 0): ("<BBBBHH", ("BS_Mode", "BS_State", "BS_SatW1", "BS_SatW2")),
+                 ("BOARD_STATUS", 1): ("<BBHHH", ("BS_BadDlc", "BS_BadCrc", "BS_Stale")),
+                 ("BOARD_STATUS", 2): ("<BBHHH", ("BS_Skipped", "BS_UnknownId", "BS_MissingSp")),
+                 ("BOARD_STATUS", 3): ("<BBHHH", ("BS_LateSp", "BS_SatInt", "BS_Steps")),
+                 ("BOARD_HEARTBEAT", None): ("<BBH", ("BH_Uptime",))}
 #: symbols whose presence means float or 64-bit division code (the integer-only proof)
 FORBIDDEN = re.compile(r"__aeabi_(f|d|[lu]*l?div|[lu]*ldivmod|i2f|i2d|l2f|l2d)|__(add|sub|mul|div)[sd]f3|"
                        r"__udivdi3|__divdi3|__moddi3|__umoddi3")
@@ -71,11 +76,13 @@ def decode_diag(pages: dict[int, bytes]) -> dict[str, int]:
 
 
 def _check_layouts(proto) -> None:
-    for (name, page), fmt in _NODE_LAYOUTS.items():
+    """The byte layouts node.c packs by hand (struct format and field order) against the DBC's."""
+    for (name, page), want in _NODE_LAYOUTS.items():
         spec = proto.spec(name)
-        got = spec.pages[page if spec.multiplexed else None][0].format
-        if got != fmt:
-            raise ValueError(f"the PIL node packs {name} page {page} as {fmt}, hil.wire.protocol says {got}: "
+        st, names = spec.pages[page if spec.multiplexed else None]
+        got = (st.format, tuple(names))
+        if got != want:
+            raise ValueError(f"the PIL node packs {name} page {page} as {want}, the DBC says {got}: "
                              f"update firmware_model/c/target/node.c and this table")
 
 
@@ -105,7 +112,8 @@ def node_config_h(params: Params, sync: bool, sync_timeout: float = 0.5) -> str:
                     ("COMMAND", "BOARD_COMMAND"), ("STATUS", "BOARD_STATUS"), ("HEARTBEAT", "BOARD_HEARTBEAT")):
         d(f"#define NODE_DLC_{nm} {s[msg].dlc}u")
         d(f"#define NODE_DID_{nm} {_c_list(s[msg].data_ids)}")
-    d(f"#define NODE_CRC8_TABLE {_c_list(P._CRC_TABLE)}")
+    # T[i] = the CRC-8H2F register after byte i from 0: read off the protocol's own function
+    d(f"#define NODE_CRC8_TABLE {_c_list(P.crc8_h2f(bytes((i,)), 0) for i in range(256))}")
     for nm in ("BOOT", "READY", "RUN", "STOP", "FAULT"):
         d(f"#define NODE_STATE_{nm} {getattr(P, 'STATE_' + nm)}u")
     from ..bench.board_node import CMD_FLAG_WATCHDOG

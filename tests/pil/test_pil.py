@@ -202,3 +202,15 @@ def test_full_golden_vectors_file_on_the_target(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil.cli", "vectors", "--check", str(f), "--serial", "qemu"],
                        cwd=ROOT, capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0 and "all cases bit-exact" in r.stdout, r.stdout + r.stderr
+
+
+def test_the_image_build_refuses_a_dbc_whose_fields_moved(monkeypatch):
+    """node.c packs by offset: a reordered DBC page stops the header generation with a message."""
+    from hil.serial import firmware as fw
+    from hil.wire import protocol as P
+    fw._check_layouts(P.default_protocol())                       # the DBC of today passes
+    moved = dict(fw._NODE_LAYOUTS)
+    moved[("BOARD_STATUS", 1)] = ("<BBHHH", ("BS_BadCrc", "BS_BadDlc", "BS_Stale"))
+    monkeypatch.setattr(fw, "_NODE_LAYOUTS", moved)
+    with pytest.raises(ValueError, match="BOARD_STATUS page 1"):
+        fw._check_layouts(P.default_protocol())
