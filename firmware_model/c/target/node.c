@@ -339,12 +339,15 @@ void node_on_frame(node_t *n, uint8_t link_type, const uint8_t *data, uint8_t le
         return;
     }
     if (!rx_check(n, idx, data, len, now)) {
-        if (idx == RX_FB && NODE_WD_PERIODS) {
+        /* a rejected feedback is a period without valid feedback only if it carries the tag of the
+         * next period (the plant's own frame, damaged): replays, duplicates and junk do not count */
+        if (idx == RX_FB && NODE_WD_PERIODS && n->wd_tag >= 0 && len >= 2u &&
+            (uint8_t)(data[1] >> 4) == (uint8_t)(((uint32_t)n->wd_tag + 1u + n->wd_bad) & 0xFu)) {
             n->wd_bad++;
+            n->wd_ok = 0;
             if (n->state == NODE_STATE_RUN && n->wd_bad >= NODE_WD_PERIODS) {
                 wd_trip(n, now);
             }
-            n->wd_ok = 0;
         }
         return;
     }
