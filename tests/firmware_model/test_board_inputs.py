@@ -74,6 +74,19 @@ def _half_turn_cases(bits):
 
 
 @pytest.mark.parametrize("bits", [8, 16, 24, 30])
+def test_float_takes_the_tie_side_with_the_shadows_unwrapped_load_count(bits):
+    """The equivalence check and the bench shadow feed l unwrapped next to c: (c - theta) * lsb."""
+    p = Params().replace(interface={"load_encoder_bits": bits}, controller={"compensator": "none"})
+    k = compile_params(p)[0]
+    lsb = p.interface.load_lsb_rad
+    for c, l in _half_turn_cases(bits):
+        st = board_init(k)
+        board_step(st, k, c, l)
+        th = controller_step(c * lsb, (c - st.theta) * lsb, 0.0, 0.0, 0.0, 0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1e9)[5]
+        assert th == pytest.approx(-math.pi, abs=lsb * 1e-3), (bits, c, l, th)
+
+
+@pytest.mark.parametrize("bits", [8, 16, 24, 30])
 def test_float_and_integer_take_the_same_side_at_half_a_turn(bits):
     p = Params().replace(interface={"load_encoder_bits": bits}, controller={"compensator": "none"})
     k = compile_params(p)[0]
