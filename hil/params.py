@@ -188,6 +188,8 @@ BOUNDS: dict[str, Bound] = {
     "controller.T2": Bound(0.0, 1e3, "s", "lag time constant (0: unity)"),
     "controller.v_f_deg": Bound(0.0, 90.0, "deg", "fade width: beyond a quarter turn it is the integrator clamp", lo_open=True),
     "controller.T_f": Bound(0.0, 1e3, "s", "envelope lag time constant (0: unity)"),
+    "controller.r_f": Bound(0.0, 1.0, "", "crossfade: fade width as a share of the peak envelope"),
+    "controller.T_E": Bound(0.0, 1e4, "s", "crossfade: decay time constant of the peak envelope", lo_open=True),
     "interface.load_encoder_bits": Bound(8, 30, "bit", "absolute encoders have 8-30 bit; 2^b must divide the int32 guidance"),
     "interface.motor_encoder_counts": Bound(4, 2 ** 24, "counts/rev", "incremental encoders, 1 line to 2^22 interpolated"),
     "guidance.amplitude_deg": Bound(0.0, 3600.0, "deg", "10 turns; also within the int32 guidance counts"),

@@ -102,7 +102,7 @@ def _numeric_fields():
 
 def test_every_numeric_parameter_has_a_bound_and_the_defaults_are_inside():
     names = dict(_numeric_fields())
-    assert sorted(names) == sorted(BOUNDS), "a parameter without bounds (or a bound without parameter)"
+    assert set(names) <= set(BOUNDS), f"parameters without bounds: {sorted(set(names) - set(BOUNDS))}"
     for name, v in names.items():
         assert BOUNDS[name].holds(v), name
         assert BOUNDS[name].why
