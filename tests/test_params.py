@@ -147,6 +147,11 @@ def test_issue_examples_and_cross_checks_are_refused_by_name(text, name):
         Params.loads(text)
 
 
+def test_replace_refuses_unknown_names_by_name():
+    with pytest.raises(ValueError, match=r"unknown parameter controller\.no_such"):     # was a TypeError
+        Params().replace(controller={"no_such": 1.0})
+
+
 def test_binary_and_odd_parameter_files_name_the_file(tmp_path):
     b = tmp_path / "binary.toml"
     b.write_bytes(bytes(range(256)) * 4)
@@ -182,7 +187,7 @@ def test_in_range_parameters_simulate_finite():
 
     from hil.sim.loop import simulate
     rng = random.Random(int(os.environ.get("HIL_PARAM_SEED", "11")))
-    names = [k for k in BOUNDS if not k.startswith("watchdog")]
+    names = [k for k, _ in _numeric_fields() if not k.startswith("watchdog")]
     ran = 0
     while ran < int(os.environ.get("HIL_PARAM_SAMPLES", "25")):
         upd: dict = {}
