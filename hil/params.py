@@ -301,7 +301,7 @@ class Params:
                 raise ValueError(f"unknown parameter section {name!r} (known: {', '.join(_SECTIONS)})")
             cur = getattr(self, name)
             if isinstance(value, dict):
-                known = {f.name for f in fields(cur)}
+                known = [f.name for f in fields(cur)]
                 for n, v in value.items():
                     if n not in known:
                         raise ValueError(f"unknown parameter {name}.{n} (known: {', '.join(known)})")
