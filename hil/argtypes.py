@@ -154,9 +154,12 @@ def out_dir(text: str) -> str:
 
 
 def new_path(text: str) -> str:
-    """A path that does not exist yet (e.g. a symlink to create): never replace a user's file."""
+    """A path for a pty symlink: absent, or an earlier run's symlink into /dev/pts (a stale link of a
+    killed board); anything else that exists is refused, so a user's file is never replaced."""
     if not text:
         raise argparse.ArgumentTypeError("must not be empty")
+    if os.path.islink(text) and os.readlink(text).startswith("/dev/pts/"):
+        return text
     if os.path.lexists(text):
         raise argparse.ArgumentTypeError(f"{text!r} exists; remove it or choose another path "
                                          f"(it would be replaced, and removed on exit)")

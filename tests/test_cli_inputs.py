@@ -190,6 +190,9 @@ def test_path_type_functions(tmp_path):
         with pytest.raises(argparse.ArgumentTypeError, match="is a file"):
             T.out_dir(bad)
     assert T.new_path(str(tmp_path / "free"))
+    stale = tmp_path / "board-tty"                 # a killed board's link: replacing a link loses no data
+    stale.symlink_to("/dev/pts/999999")
+    assert T.new_path(str(stale)) == str(stale)
     with pytest.raises(argparse.ArgumentTypeError, match="exists"):
         T.new_path(str(f))
     with pytest.raises(argparse.ArgumentTypeError, match="does not exist"):
