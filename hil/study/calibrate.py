@@ -7,14 +7,15 @@ in checkpointed chunks.
 
 Methods:
 - ``surrogate`` (default): a design of samples (the sensitivity run's samples.npz when given,
-  plus a Latin hypercube), one RBF surrogate per output on the normalised inputs, scipy's
+  plus a Latin hypercube), one RBF surrogate per claim residual (capped at CAP) on the normalised inputs, scipy's
   differential_evolution on the surrogate, the optimum checked with the true model and added
   to the design; ``rounds`` times.
 - ``de``: differential_evolution on the true model, each generation's population evaluated
   as chunks on Dask (``popsize`` x unknowns x (``maxiter`` + 1) reduced studies: slow).
 
 The objective is the sum over claims of (distance outside the target interval / scale)^2:
-0 when every claim is met.  Conflicts: over every true evaluation made, two claims conflict
+0 when every claim is met.  The reported best set is the one meeting the most claims, then with
+the smallest objective with each residual capped at CAP scales.  Conflicts: over every true evaluation made, two claims conflict
 when each is met by some set and no set meets both.
 """
 from __future__ import annotations
@@ -36,6 +37,10 @@ CLAIMS = {
     "cross peak error within 5 % of ideal (Sec. 6)": ("cross_err_max_over_ideal", 0.0, 1.05, 0.05),
     "cross residual within 1.05 x ideal (Sec. 6)": ("cross_residual_over_ideal", 0.0, 1.05, 0.05),
 }
+
+
+#: the surrogate's cap on a claim's residual [scales]
+CAP = 10.0
 
 
 def residuals(Y: np.ndarray) -> np.ndarray:
@@ -99,9 +104,12 @@ def _surrogate_round(sc: _Scale, X: np.ndarray, Y: np.ndarray, seed: int) -> np.
     ok = np.all(np.isfinite(Y), axis=1)
     if ok.sum() < len(sc.names) + 1:          # too few points for the RBF's linear tail: sample at random
         return sc.from_unit(np.random.default_rng(seed).random(len(sc.names)))
-    rbf = RBFInterpolator(U[ok], Y[ok], kernel="thin_plate_spline", smoothing=1e-6)
-    res = differential_evolution(lambda u: float(objective(rbf(u[None, :]))[0]), [(0.0, 1.0)] * len(sc.names),
-                                 seed=seed, tol=1e-8, maxiter=300, polish=True)
+    # the surrogate models the per-claim residuals, capped at CAP scales: the raw outputs are
+    # heavy-tailed (accuracy ratios up to 10^3-10^4), which an RBF cannot follow
+    R = np.minimum(residuals(Y[ok]), CAP)
+    rbf = RBFInterpolator(U[ok], R, kernel="thin_plate_spline", smoothing=1e-3)
+    res = differential_evolution(lambda u: float(np.sum(np.maximum(rbf(u[None, :])[0], 0.0) ** 2)),
+                                 [(0.0, 1.0)] * len(sc.names), seed=seed, tol=1e-8, maxiter=300, polish=True)
     return sc.from_unit(res.x)
 
 
@@ -163,11 +171,14 @@ def _search(base, out, sc, method, design, rounds, samples_npz, popsize, maxiter
 
 def _report(out: Path, base: Params, names, X, Y, method, fit_path) -> dict:
     obj = objective(Y)
-    i = int(np.nanargmin(obj))
+    met = np.sum(residuals(Y) == 0.0, axis=1)
+    capped = np.sum(np.minimum(residuals(Y), CAP) ** 2, axis=1)
+    i = int(np.lexsort((capped, -met))[0])       # the most claims met, then the smallest capped objective
     R = residuals(Y[i:i + 1])[0]
     found = bool(obj[i] == 0.0)
     best = {n: float(v) for n, v in zip(names, X[i])}
     res = {"method": method, "evaluated": len(X), "found": found, "objective": float(obj[i]),
+           "claims_met": int(met[i]), "most_claims_met_together": int(met.max()),
            "best": best, "outputs": {o: float(v) for o, v in zip(sens.OUTPUTS, Y[i])},
            "claims": {c: {"output": t[0], "target": [t[1], t[2]], "value": float(Y[i, sens.OUTPUTS.index(t[0])]),
                           "residual": float(r), "met": bool(r == 0.0)} for (c, t), r in zip(CLAIMS.items(), R)},
