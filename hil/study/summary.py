@@ -27,6 +27,22 @@ ACCURACY_GAIN_SHARE = 0.5
 IDLE_FACTOR = _paper.STANDSTILL_FACTOR
 
 
+#: the measured outcome of `backlash-hil calibrate --samples sensitivity-out/samples.npz --rounds 20`
+#: (docs/paper-study.md, "Calibration"); a fact about the model, not computed by this study
+CALIBRATION_NOTE = (
+    "`backlash-hil calibrate` searched the paper's unknowns within their physical bounds (docs/parameters.md) "
+    "for one set meeting T* near 0.65 s, eta_el 30-40 % at T = 1 s and 80-85 % at T = 0.2 s, bias eta_el <= 40 % "
+    "and the cross accuracy near ideal together: 170 sets (the Morris samples, a 40-point Latin hypercube, 20 "
+    "surrogate rounds), none meets all six, at most four together. The best found (both efficiencies, the bias "
+    "efficiency and the peak error) sits at a corner of the bounds: the amplifiers' speed-loop gain K_s, the "
+    "current loop, the load inertia, the gear stiffness and damping at their upper bounds, twice the paper's "
+    "backlash (0.034 deg) and a 0.5 deg guidance at 0.5 rad/s; it still has T* = 0.44 s and a cross residual "
+    "40 x the ideal drive's. The cross residual near ideal is met by 3 sets of 170, never "
+    "together with T* near 0.65 s, eta_el 30-40 % at T = 1 s or the bias efficiency: in this model the paper's "
+    "accuracy claim for the cross scheme and its efficiency and transition-point numbers conflict. "
+    "No set was saved as params/paper-fit.toml; the defaults are unchanged.")
+
+
 def _finite(*xs) -> bool:
     """True when every x is a finite number (None, NaN and inf are not)."""
     for x in xs:
@@ -192,6 +208,7 @@ def write_summary(path: Path, results: dict) -> None:
                      f"{m['mutual_peak_pct']:.2f} % |")
     lines += ["", "Errors in mdeg; torques in % of one motor's rated torque (motor torques k i) or rated output "
               "torque (mutual)."]
+    lines += ["", "## What a calibration says about the paper's drive", "", CALIBRATION_NOTE]
     b = results["bias_search"]
     lines += ["", "## Bias search", "", f"Criterion: {b['criterion']} (ideal: residual "
               f"{b['ideal_residual_mdeg']:.3f} mdeg, standstill p-p {b['ideal_standstill_pp_mdeg']:.3f} mdeg). "
