@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from firmware_model.design import COMPENSATORS
 from hil.params import Params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,19 +44,18 @@ def test_image_is_integer_only_and_its_layouts_match_the_dbc():
     assert fw.diag_fields()[:3] == ["diag_version", "steps_measured", "step_insn_last"]
 
 
-@arm
-def test_a_compensator_missing_from_the_c_board_is_refused_with_its_name():
+def test_a_compensator_missing_from_the_c_board_is_refused_with_its_name(monkeypatch):
+    """board.h's BOARD_COMP_* list decides; a compensator the C port lacks is refused before any build."""
     from hil.serial import firmware as fw
-    missing = [c for c in ("fade", "envfade") if c not in fw.c_modes()]
-    if not missing:
-        pytest.skip("the C board implements every compensator")
-    with pytest.raises(ValueError, match=missing[0]):
-        fw.build_image(_params(missing[0]))
+    assert {"none", "bias", "cross"} <= set(fw.c_modes())
+    monkeypatch.setattr(fw, "c_modes", lambda: {"none": 0, "bias": 1})
+    with pytest.raises(ValueError, match="'cross' is not in the C board"):
+        fw.build_image(_params("cross"))
 
 
 @arm
 @qemu
-@pytest.mark.parametrize("comp", ["none", "bias", "cross", "ideal", "fade", "envfade"])
+@pytest.mark.parametrize("comp", COMPENSATORS)
 def test_pil_run_is_bit_exact(tmp_path, comp):
     """2000 lockstep cycles on the emulated Cortex-M4: every command equals the integer model."""
     from hil.serial.pil import run_pil
@@ -214,3 +214,21 @@ def test_the_image_build_refuses_a_dbc_whose_fields_moved(monkeypatch):
     monkeypatch.setattr(fw, "_NODE_LAYOUTS", moved)
     with pytest.raises(ValueError, match="BOARD_STATUS page 1"):
         fw._check_layouts(P.default_protocol())
+
+
+@arm
+@qemu
+def test_a_link_fault_trips_and_recovers_the_firmware_watchdog():
+    """faults --board qemu-m4, one row: 30 corrupted feedback frames; the firmware counts them
+    (BS_BadCrc), its watchdog trips and recovers (heartbeat FAULT then RUN), the run stays safe."""
+    from hil.faults.campaign import Fault, run_fault
+    from hil.serial.pil import QemuBoardNode
+    p = _params("cross")
+    kw = dict(n_cycles=1200, board_factory=QemuBoardNode)
+    base = run_fault(p, [], **kw)
+    r = run_fault(p, [Fault("corrupt_crc", "PLANT_FEEDBACK", start=500, stop=530)], baseline=base, **kw)
+    a = r.assessment
+    assert a["detected"] and a["safe"], a
+    assert [e for e, _ in a["board_watchdog"]][:2] == ["trip", "recover"], a["board_watchdog"]
+    assert a["report_counters"].get("board.bad_crc", 0) >= 25, a["report_counters"]
+    assert not a["final_board_fault"]
