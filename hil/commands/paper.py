@@ -45,7 +45,7 @@ def run(args) -> int:
     try:
         if args.scheduler:
             from hil.study.dask_runner import Cluster
-            with Cluster(None if args.scheduler == "local" else args.scheduler, args.workers) as client:
+            with Cluster(args.scheduler, args.workers) as client:
                 res = run_study(params, args.out, progress=progress, figures=not args.no_figures,
                                 kernel=kernel, client=client)
         else:

@@ -13,7 +13,7 @@ The results do not depend on the number of workers or the chunk size: each scena
 computed alone in its SIMD lane (tests/sim/test_batch_kernel.py), and the chunks are put
 back in order.
 
-``scheduler``: ``None`` starts the embedded LocalCluster (one single-threaded worker process per
+``scheduler``: ``None`` (or ``"local"``) starts the embedded LocalCluster (one single-threaded worker process per
 core, everything bound to 127.0.0.1, no dashboard); ``"tcp://HOST:8786"`` joins a running
 cluster (``dask scheduler`` and ``dask worker tcp://HOST:8786 --nthreads 1`` on each machine);
 ``"inprocess"`` runs the chunks in this process, without Dask (the reference the tests compare
@@ -93,7 +93,7 @@ class Cluster:
         if self.scheduler == INPROCESS:
             return None
         from dask.distributed import Client
-        if self.scheduler is None:
+        if self.scheduler in (None, "local"):
             self.cluster = local_cluster(self.n_workers)
             self.client = Client(self.cluster)
         else:
