@@ -274,6 +274,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
         "cycle_reanchors": [list(r) for r in rec.reanchors],
         "cycle_reanchors_refused": [list(r) for r in rec.reanchors_refused],
+        "node_states": dict(rec.fault_reports),
         "params": params.to_dict(),
     }
     res["_series"] = series

@@ -28,6 +28,9 @@ from hil.wire.recorder import Recorder
 
 __all__ = ["BenchError", "Host", "HostRecord"]
 
+#: PS_Faults bit 6: the plant's amplifiers are off (its command watchdog)
+FAULT_AMP_OFF = 0x40
+
 
 class BenchError(RuntimeError):
     """The run could not be carried out (no nodes on the bus, the bus stalled, ...)."""
@@ -60,6 +63,8 @@ class HostRecord:
     sp_streamed: dict = field(default_factory=dict)
     reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
     reanchors_refused: list = field(default_factory=list)   # (host cycle, cycles claimed, PS_Cycle): no silence
+    # watchdog states the nodes reported in their own frames: FAULT heartbeats, PS_Faults amplifiers off
+    fault_reports: dict = field(default_factory=lambda: {"plant": 0, "board": 0})
 
 
 class Host(Node):
@@ -313,6 +318,7 @@ class Host(Node):
         elif snap is not None and nib == 2 and len(snap) == 6:
             snap += vals
             rec.status.append(tuple(snap))
+            rec.fault_reports["plant"] += bool(vals[-1] & FAULT_AMP_OFF)
             self._snap = None
         else:
             self._snap = None          # a page was lost: drop the incomplete snapshot
@@ -326,8 +332,10 @@ class Host(Node):
             rec.board_status[nib] = vals
         elif name == "PLANT_HEARTBEAT":
             rec.plant_state = nib
+            rec.fault_reports["plant"] += nib == P.STATE_FAULT
         elif name == "BOARD_HEARTBEAT":
             rec.board_state = nib
+            rec.fault_reports["board"] += nib == P.STATE_FAULT
         return False
 
     @staticmethod

@@ -129,7 +129,7 @@ def campaign(params, faults: list[Fault] | None = None, *, n_cycles: int = 3000,
 
 def format_table(rows: list[CampaignRow]) -> str:
     head = ("fault", "rate", "inj", "detected (first counter)", "reaction/T", "watchdog", "safe", "recovered",
-            "worst err/mdeg", "worst dev/mdeg")
+            "window err/mdeg (+added)", "worst dev/mdeg")
     lines = []
     for r in rows:
         a = r.assessment
@@ -146,7 +146,9 @@ def format_table(rows: list[CampaignRow]) -> str:
                       ("yes: " + by) if a["detected"] else "NO",
                       "-" if a["reaction_periods"] is None else str(a["reaction_periods"]),
                       ", ".join(wd) or "-", yn[a["safe"]], yn[a["recovered"]],
-                      f"{a['worst_err_mdeg']:.1f}", "-" if a["worst_dev_mdeg"] is None else f"{a['worst_dev_mdeg']:.1f}"))
+                      f"{a['worst_err_mdeg']:.1f}" + (f" (+{max(a['added_err_mdeg'], 0.0):.1f})"
+                                                      if a.get("added_err_mdeg") is not None else ""),
+                      "-" if a["worst_dev_mdeg"] is None else f"{a['worst_dev_mdeg']:.1f}"))
     widths = [max(len(h), *(len(l[i]) for l in lines)) if lines else len(h) for i, h in enumerate(head)]
     out = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
     out += ["  ".join(c.ljust(w) for c, w in zip(l, widths)) for l in lines]

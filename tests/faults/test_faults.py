@@ -251,7 +251,7 @@ def test_cli_campaign_prints_the_table(tmp_path, capsys):
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "duplicate PLANT_FEEDBACK" in out and "2 of 2 faults detected, reported, safe and recovered" in out
-    for col in ("fault", "rate", "detected", "reaction/T", "recovered", "worst err/mdeg"):
+    for col in ("fault", "rate", "detected", "reaction/T", "recovered", "window err/mdeg"):
         assert col in out.splitlines()[0]
     doc = json.loads((tmp_path / "faults.json").read_text())
     assert len(doc["runs"]) == 2 and doc["runs"][0]["detected"] is True
