@@ -232,3 +232,55 @@ def test_a_link_fault_trips_and_recovers_the_firmware_watchdog():
     assert [e for e, _ in a["board_watchdog"]][:2] == ["trip", "recover"], a["board_watchdog"]
     assert a["report_counters"].get("board.bad_crc", 0) >= 25, a["report_counters"]
     assert not a["final_board_fault"]
+
+
+@arm
+@qemu
+def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp_path):
+    """5000 mutated frames (random, truncated, duplicated, bit-flipped, garbage) into UART0: the
+    firmware's link counters (DIAG) equal the Python receiver's on the same bytes, and it still
+    answers afterwards (a clean VEC round trip)."""
+    import socket
+    from hil.serial import firmware as fw
+    from hil.serial import link as sl
+    from hil.serial import linkfuzz as lf
+    from hil.serial.qemu import QemuBoard
+    stream = lf.make_stream(5000, seed=5)
+    enc = sl.FrameEncoder(seq=200)
+    head = enc.hello(sl.ROLE_HOST)                     # re-bases the firmware's count
+    ref = sl.StreamDecoder()
+    ref.feed(head + stream.wire)
+    img = fw.build_image(_params("none"))
+    with QemuBoard(img.elf) as q:
+        q.wait_listening()
+        s = socket.create_connection(("127.0.0.1", q.port))
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        dec, pages = sl.StreamDecoder(), {}
+        s.sendall(head + stream.wire)
+        t_end = time.monotonic() + 120
+        diag = {}
+        while time.monotonic() < t_end:
+            s.settimeout(1.0)
+            try:
+                frames = dec.feed(s.recv(65536))
+            except socket.timeout:
+                continue
+            for f in frames:
+                if f.type == sl.MessageType.DIAG:
+                    pages[f.payload[0]] = f.payload[1:]
+            diag = fw.decode_diag(pages) if len(pages) == 3 else {}
+            if diag.get("link_bytes") == len(head) + len(stream.wire):
+                break
+        assert diag.get("link_bytes") == len(head) + len(stream.wire), diag
+        want = ref.stats.as_dict()
+        got = {k: diag["link_" + k] for k in want}
+        assert got == want
+        assert min(want["crc_errors"], want["framing_errors"], want["replays"], want["overflows"]) > 0
+        again = sl.FrameEncoder()
+        s.sendall(again.hello(sl.ROLE_HOST) + again.encode(0x71, bytes(16)))    # VEC_STEP before VEC_LOAD
+        t_end = time.monotonic() + 5
+        ack = None
+        while ack is None and time.monotonic() < t_end:
+            ack = next((f for f in dec.feed(s.recv(4096)) if f.type == 0x73), None)
+        assert ack is not None and ack.payload[:4] == (-101).to_bytes(4, "little", signed=True)
+        s.close()
