@@ -14,6 +14,8 @@ SAME discretisation as the float reference (:mod:`firmware_model.reference`)::
                th1 = p + y1,  th2 = n + y2
         fade : b = rnd(kf (vf - min(|v|, vf)) >> SF),  th1 = v + b, th2 = v - b
         envfade: y1 <- y1 + af (|v| - y1)  [q63 acc, A * 2^SE],  b from y1 as in fade
+        crossfade: y1 <- y1 + a1 (v - y1);  y2 <- max(|v|, y2 + ae (0 - y2));  w = max(vf, rnd(r y2 >> SR))
+                   b = (delta (w - min(|v|, w)) + w/2) / w;  th1 = p + min(y1, 0) + b,  th2 = n + max(y1, 0) - b
     w_i    = clip(round(G * th_i), +-SPEED_WORD_MAX)            [speed words]
 
 Formats (all chosen by :func:`compile_board`, documented in docs/fixed-point.md):
@@ -34,7 +36,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign, compensator_code
+from .design import (COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign,
+                     compensator_code)
 from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, as_int, clip_int,
                          lag_q63, mul_shift_rnd_clip, pi_q63, ssat32, wrap_diff_counts)
 
@@ -75,6 +78,10 @@ class BoardCoeffs:
     kf_shift: int = 1
     af_q: int = 0           # envfade: envelope lag coefficient af_q / 2^af_shift (state: lag1)
     af_shift: int = 1
+    r_q: int = 0            # crossfade: width share r_f = r_q / 2^r_shift (<= 1)
+    r_shift: int = 1
+    ae_q: int = 0           # crossfade: peak-envelope decay ae_q / 2^ae_shift (state: lag2)
+    ae_shift: int = 1
     # derived constants (kept so that the step does no arithmetic on coefficients)
     enc_max: int = field(init=False)
     x_to_a: int = field(init=False)
@@ -204,7 +211,8 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
         raise _bad("x_max = omega_max/(N Kv)", x_max_counts, "counts does not fit q31 counts: Kv * N too small")
 
     # --- angle format A: largest signal = half a turn + x_max (+ delta for bias), + 1 count margin
-    a_max_counts = half + x_max_counts + (delta_counts if mode in (COMP_BIAS, COMP_FADE, COMP_ENVFADE) else 0.0) + 1.0
+    a_max_counts = half + x_max_counts + (delta_counts if mode in (COMP_BIAS, COMP_FADE, COMP_ENVFADE, COMP_CROSSFADE)
+                                          else 0.0) + 1.0
     frac = None
     for f in range(F_MAX, -1, -1):
         if a_max_counts * 2.0 ** f <= INT32_MAX:
@@ -235,6 +243,11 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
     a1_q, a1_s, a1 = lag("lag coefficient a1 = 1-exp(-Ts/T1)", T1)
     a2_q, a2_s, a2 = lag("lag coefficient a2 = 1-exp(-Ts/T2)", T2)
     vf_q, kf_q, kf_s, af_q, af_s, fade_rep = _compile_fade(design, counts_per_rad, frac, delta_q, lag)
+    r_f = _finite_pos("controller.r_f [-]", design.r_f, allow_zero=True)
+    if r_f > 1:
+        raise _bad("controller.r_f", r_f, "must be <= 1 (the fade width never exceeds the envelope: q31)")
+    r_q, r_s = _quantise("crossfade width share r_f", r_f, "q31 / 2^SR, product q63", 30)
+    ae_q, ae_s, ae = lag("peak-envelope decay a_E = 1-exp(-Ts/T_E)", _finite_pos("controller.T_E [s]", design.T_E))
 
     # --- output gain: speed words per A LSB
     g = gain / (counts_per_rad * 2.0 ** frac) / word_lsb
@@ -243,7 +256,8 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
     coeffs = BoardCoeffs(bits=b, mode=mode, frac=frac, ki_q=ki_q, ki_shift=sx, x_max_q=x_max_q,
                          delta_q=delta_q, a1_q=a1_q, a1_shift=a1_s, a2_q=a2_q, a2_shift=a2_s,
                          gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max,
-                         vf_q=vf_q, kf_q=kf_q, kf_shift=kf_s, af_q=af_q, af_shift=af_s)
+                         vf_q=vf_q, kf_q=kf_q, kf_shift=kf_s, af_q=af_q, af_shift=af_s,
+                         r_q=r_q, r_shift=r_s, ae_q=ae_q, ae_shift=ae_s)
 
     def realised_T(q: int, s: int) -> float:
         a = q / 2.0 ** s
@@ -260,6 +274,9 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
         CoeffReport("T2", "s", T2, realised_T(a2_q, a2_s), "-Ts / ln(1 - a2)"),
         CoeffReport("gain", "words/A", g, gain_q / 2.0 ** gain_s, f"q31 {gain_q} / 2^{gain_s}"),
         *fade_rep(realised_T),
+        CoeffReport("r_f", "-", r_f, r_q / 2.0 ** r_s, f"q31 {r_q} / 2^{r_s}"),
+        CoeffReport("a_E", "-", ae, ae_q / 2.0 ** ae_s, f"q31 {ae_q} / 2^{ae_s}"),
+        CoeffReport("T_E", "s", design.T_E, realised_T(ae_q, ae_s), "-Ts / ln(1 - a_E)"),
     ]
     formats = {
         "theta": f"q31 counts, [-2^{b - 1}, 2^{b - 1})",
@@ -312,6 +329,31 @@ def fade_bias_q31(a: int, vf: int, kf: int, n: int) -> int:
         raise OverflowError(f"fade_bias_q31 operands {a}, {vf}, {kf} are not non-negative q31")
     p = kf * (vf - (a if a < vf else vf))
     return (p >> n) + ((p >> (n - 1)) & 1)
+
+
+def crossfade_bias_q31(a: int, env: int, vf: int, r: int, rs: int, delta: int) -> int:
+    """Crossfade bias b = delta (w - min(a, w)) / w with w = max(vf, rnd(r env >> rs)), by one 32/32 division:
+
+        s = max(0, bitlen(w) - 15);  w' = w >> s;  d' = (w - min(a, w)) >> s     (w' < 2^15, d' <= w')
+        u = (d' << 16) / w'  (unsigned, floor; u in [0, 2^16]);   b = rnd(delta u >> 16)  (half up)
+
+    a = |v|, env, vf >= 1, delta >= 0 q31, r <= 2^rs (r_f <= 1, so w <= 2^31 - 1), 1 <= rs <= 62;
+    0 <= b <= delta: nothing saturates.  The ratio is realised to 2^-14 relative (docs/compensators.md).
+    C: ``__builtin_clz`` and one UDIV on Cortex-M4 (no library division).
+    """
+    if not (0 <= a <= 2147483647 and 0 <= env <= 2147483647 and 1 <= vf <= 2147483647 and 0 <= delta <= 2147483647
+            and 0 <= r <= (1 << rs)):
+        raise OverflowError(f"crossfade_bias_q31 operands {a}, {env}, {vf}, {r}, {delta} out of range")
+    p = r * env
+    w = (p >> rs) + ((p >> (rs - 1)) & 1)
+    if w < vf:
+        w = vf
+    s = w.bit_length() - 15
+    if s < 0:
+        s = 0
+    u = (((w - (a if a < w else w)) >> s) << 16) // (w >> s)
+    p = delta * u
+    return (p >> 16) + ((p >> 15) & 1)
 
 
 # ======================================================================== state (integers)
@@ -384,6 +426,37 @@ def board_reset(st: BoardStateQ) -> None:
     st.theta = st.v = st.th1 = st.th2 = st.w1 = st.w2 = 0
     st.n_steps = 0
     st.sat_phi_c = st.sat_phi_l = st.sat_v = st.sat_x = st.sat_th1 = st.sat_th2 = st.sat_w1 = st.sat_w2 = 0
+
+
+def _crossfade(st: BoardStateQ, k: BoardCoeffs, v: int) -> tuple[int, int, int, int, int, int]:
+    """crossfade BCD: one cross lag on v (lag1), the peak envelope of |v| (lag2), the adaptive-width bias."""
+    a = v if v >= 0 else (2147483647 if v == -2147483648 else -v)        # abs_q31 (saturating)
+    lag = st.lag1                                              # y1 <- y1 + a1 (v - y1)
+    lag.acc, y1, sat_e, sat_acc = lag_q63(lag.acc, lag.y, k.a1_q, v, k.a1_shift)
+    lag.y = y1
+    if sat_e:
+        lag.sat_e += 1
+    if sat_acc:
+        lag.sat_acc += 1
+    env = st.lag2                                              # E <- max(|v|, E + ae (0 - E)): no saturation
+    env.acc, e, _, _ = lag_q63(env.acc, env.y, k.ae_q, 0, k.ae_shift)
+    if a > e:
+        e = a
+        env.acc = a << k.ae_shift
+    env.y = e
+    b = crossfade_bias_q31(a, e, k.vf_q, k.r_q, k.r_shift, k.delta_q)
+    p = v if v > 0 else 0
+    n = v if v < 0 else 0
+    s1 = p + (y1 if y1 < 0 else 0)                             # opposite signs: fits q31
+    s2 = n + (y1 if y1 > 0 else 0)
+    g, sg, wm = k.gain_q, k.gain_shift, k.word_max
+    th1, w1, sat_th1, sat_w1 = add_mul_shift_rnd_clip(s1, b, g, sg, wm)          # th1 = p + min(y1, 0) + b
+    th2, w2, sat_th2, sat_w2 = add_mul_shift_rnd_clip(s2, -b, g, sg, wm)         # th2 = n + max(y1, 0) - b
+    if sat_th1:
+        st.sat_th1 += 1
+    if sat_th2:
+        st.sat_th2 += 1
+    return th1, th2, w1, w2, sat_w1, sat_w2
 
 
 def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
@@ -470,6 +543,8 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
             st.sat_th1 += 1
         if sat_th2:
             st.sat_th2 += 1
+    elif mode == 5:                                            # COMP_CROSSFADE
+        th1, th2, w1, w2, sat_w1, sat_w2 = _crossfade(st, k, v)
     else:                                                      # COMP_NONE: th1 = th2 = v
         th1 = th2 = v
         w1, sat_w1 = mul_shift_rnd_clip(g, v, sg, wm)
@@ -489,5 +564,5 @@ def board_step(st: BoardStateQ, k: BoardCoeffs, phi_c_counts: int, phi_l_counts:
     return w1, w2
 
 
-assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE) == (0, 1, 2, 3, 4)
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE, COMP_CROSSFADE) == (0, 1, 2, 3, 4, 5)
 assert INT64_MAX == 9223372036854775807 and INT32_MIN < 0

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .board_q import COUNTERS, BoardCoeffs
-from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
+from .design import COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE
 
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 _I64_MIN, _I64_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
@@ -71,6 +71,33 @@ def _lag_v(acc, y, a_q, shift, x):
     return acc_n, y_n, (e_s != e), (acc_n != acc + a_q * e_s)
 
 
+def _bitlen_v(w: np.ndarray) -> np.ndarray:
+    """int.bit_length of non-negative int64 values < 2^62 (exact: by comparison, not through floats)."""
+    n = np.zeros_like(w)
+    for j in range(62):
+        n += (w >> j) > 0
+    return n
+
+
+def _crossfade_v(st: BatchStateQ, k: BoardCoeffs, v: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """crossfade (twin of board_q._crossfade): lag1 on v, the peak envelope in lag2, the adaptive-width bias."""
+    a = np.minimum(np.abs(v), _I32_MAX)
+    st.acc1, st.y1, es, as_ = _lag_v(st.acc1, st.y1, k.a1_q, k.a1_shift, v)
+    cnt[:, _IDX["e1"]] += es
+    cnt[:, _IDX["acc1"]] += as_
+    acc2, e, _, _ = _lag_v(st.acc2, st.y2, k.ae_q, k.ae_shift, np.zeros_like(v))
+    up = a > e
+    st.acc2 = np.where(up, a << k.ae_shift, acc2)
+    st.y2 = np.where(up, a, e)
+    w = np.maximum(rshift_rnd_q63_v(k.r_q * st.y2, k.r_shift), k.vf_q)          # r_q y2 < 2^62
+    s = np.maximum(_bitlen_v(w) - 15, 0)
+    u = (((w - np.minimum(a, w)) >> s) << 16) // (w >> s)                       # [0, 2^16], all >= 0
+    b = rshift_rnd_q63_v(k.delta_q * u, 16)
+    s1 = np.maximum(v, 0) + np.minimum(st.y1, 0)
+    s2 = np.minimum(v, 0) + np.maximum(st.y1, 0)
+    return s1 + b, s2 - b
+
+
 def batch_step(st: BatchStateQ, k: BoardCoeffs, phi_c: np.ndarray, phi_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One period of B boards; int64 arrays in (any values), int64 speed words out."""
     phi_c = np.asarray(phi_c, dtype=np.int64)
@@ -111,6 +138,8 @@ def batch_step(st: BatchStateQ, k: BoardCoeffs, phi_c: np.ndarray, phi_l: np.nda
             a = st.y1
         b = rshift_rnd_q63_v(k.kf_q * (k.vf_q - np.minimum(a, k.vf_q)), k.kf_shift)   # 0 <= kf_q vf_q < 2^62
         u1, u2 = v + b, v - b
+    elif k.mode == COMP_CROSSFADE:
+        u1, u2 = _crossfade_v(st, k, v, cnt)
     else:
         u1 = u2 = v
     th1, th2 = ssat32_v(u1), ssat32_v(u2)

@@ -18,9 +18,9 @@ from .c_build import SRC_DIR
 #: field order of board_coeffs_t (board.h), version apart
 FIELDS = ("x_max_q", "bits", "mode", "frac", "ki_q", "ki_shift", "delta_q", "a1_q", "a1_shift", "a2_q",
           "a2_shift", "gain_q", "gain_shift", "word_max", "enc_max", "x_to_a", "neg_delta_q",
-          "vf_q", "kf_q", "kf_shift", "af_q", "af_shift")
+          "vf_q", "kf_q", "kf_shift", "af_q", "af_shift", "r_q", "r_shift", "ae_q", "ae_shift")
 _MODES = {0: "BOARD_COMP_NONE", 1: "BOARD_COMP_BIAS", 2: "BOARD_COMP_CROSS", 3: "BOARD_COMP_FADE",
-          4: "BOARD_COMP_ENVFADE"}
+          4: "BOARD_COMP_ENVFADE", 5: "BOARD_COMP_CROSSFADE"}
 
 
 def coeffs_version(board_h: Path = SRC_DIR / "board.h") -> int:

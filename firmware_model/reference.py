@@ -22,6 +22,10 @@ output shaft, speeds in rad/s at the motor):
               theta1 = v + b,  theta2 = v - b
       envfade: y1[k] = (1 - a_f) y1[k-1] + a_f |v[k]|          e = Lag_Tf(|v|), the envelope of |v|
               b = k_f (v_f - min(y1[k], v_f)),  theta1 = v + b,  theta2 = v - b
+      crossfade: y1[k] = (1 - a1) y1[k-1] + a1 v[k]            one cross lag, Lag_T1(v)
+              y2[k] = max(|v[k]|, (1 - a_E) y2[k-1])          E: peak envelope of |v|, decay T_E
+              w = max(v_f, r_f y2[k]),  b = delta (w - min(|v|, w)) / w
+              theta1 = p + min(y1, 0) + b,  theta2 = n + max(y1, 0) - b
     omega_ref_i = clip(N Kv theta_i, +-omega_max)         held until the next sample
 
 Lag discretisation (the same everywhere, float and integer): matched pole with
@@ -35,7 +39,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign, compensator_code
+from .design import (COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign,
+                     compensator_code)
 
 TWO_PI = 2.0 * math.pi
 
@@ -48,14 +53,15 @@ def lag_coeff(T: float, Ts: float) -> float:
 
 
 def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, gain, w_max,
-                    vf=1.0, kf=0.0, af=1.0):
+                    vf=1.0, kf=0.0, af=1.0, rf=0.0, ae=1.0):
     """One control period of the float reference.
 
     Args (floats unless stated): phi_c, phi_l guidance / load angle [rad];
     x integrator state [rad]; y1, y2 lag states [rad] (envfade: y1 is the envelope);
     mode (int) COMP_*; ki_ts = Ts/Ti [-]; x_max integrator clamp [rad]; delta bias [rad];
     a1, a2 lag coefficients [-]; gain = N Kv [1/s]; w_max speed limit [rad/s];
-    vf fade width [rad]; kf = delta / vf fade slope [-]; af envelope lag coefficient [-].
+    vf fade width [rad]; kf = delta / vf fade slope [-]; af envelope lag coefficient [-];
+    rf crossfade width share [-]; ae crossfade peak-envelope decay coefficient [-] (y2 is E).
 
     Returns (w1, w2, x_next, y1, y2, theta, v): speed references [rad/s],
     next states, dynamic error and PI output [rad].
@@ -88,6 +94,20 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
         b = kf * (vf - (av if av < vf else vf))
         th1 = v + b
         th2 = v - b
+    elif mode == 5:          # COMP_CROSSFADE
+        av = v if v >= 0.0 else -v
+        y1 = (1.0 - a1) * y1 + a1 * v
+        y2 = (1.0 - ae) * y2
+        if av > y2:
+            y2 = av
+        w = rf * y2
+        if w < vf:
+            w = vf
+        b = delta * (w - (av if av < w else w)) / w
+        p = v if v > 0.0 else 0.0
+        n = v if v < 0.0 else 0.0
+        th1 = p + (y1 if y1 < 0.0 else 0.0) + b
+        th2 = n + (y1 if y1 > 0.0 else 0.0) - b
     else:                    # COMP_NONE
         th1 = v
         th2 = v
@@ -104,7 +124,7 @@ def controller_step(phi_c, phi_l, x, y1, y2, mode, ki_ts, x_max, delta, a1, a2, 
     return w1, w2, xn, y1, y2, theta, v
 
 
-assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE) == (0, 1, 2, 3, 4)  # literals used in controller_step
+assert (COMP_NONE, COMP_BIAS, COMP_CROSS, COMP_FADE, COMP_ENVFADE, COMP_CROSSFADE) == (0, 1, 2, 3, 4, 5)  # literals used
 
 
 @dataclass(frozen=True)
@@ -121,6 +141,8 @@ class ReferenceCoeffs:
     vf: float = 1.0      # fade width [rad]
     kf: float = 0.0      # fade slope delta / vf [-]
     af: float = 1.0      # envelope lag coefficient [-]
+    rf: float = 0.0      # crossfade: fade width share of the peak envelope [-]
+    ae: float = 1.0      # crossfade: peak-envelope decay coefficient [-]
 
     @classmethod
     def from_design(cls, design: ControllerDesign, gear_ratio: float, omega_max: float) -> "ReferenceCoeffs":
@@ -132,11 +154,11 @@ class ReferenceCoeffs:
                    x_max=omega_max / gain, delta=design.delta,
                    a1=lag_coeff(design.T1, design.Ts), a2=lag_coeff(design.T2, design.Ts),
                    gain=gain, w_max=omega_max, vf=design.v_f, kf=design.delta / design.v_f,
-                   af=lag_coeff(design.T_f, design.Ts))
+                   af=lag_coeff(design.T_f, design.Ts), rf=design.r_f, ae=lag_coeff(design.T_E, design.Ts))
 
     def as_tuple(self) -> tuple:
         return (self.mode, self.ki_ts, self.x_max, self.delta, self.a1, self.a2, self.gain, self.w_max,
-                self.vf, self.kf, self.af)
+                self.vf, self.kf, self.af, self.rf, self.ae)
 
 
 class ReferenceController:

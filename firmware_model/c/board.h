@@ -31,7 +31,7 @@
 #include "fixedpoint.h"
 
 /** Version stamp of the coefficient block layout; board_coeffs.h carries the value it was generated for. */
-#define BOARD_COEFFS_VERSION 0x42430002u
+#define BOARD_COEFFS_VERSION 0x42430003u
 
 /** Compensator codes (firmware_model.design COMP_NONE / COMP_BIAS / COMP_CROSS / COMP_FADE / COMP_ENVFADE). */
 #define BOARD_COMP_NONE 0
@@ -39,6 +39,7 @@
 #define BOARD_COMP_CROSS 2
 #define BOARD_COMP_FADE 3
 #define BOARD_COMP_ENVFADE 4
+#define BOARD_COMP_CROSSFADE 5
 
 /** board_init results. */
 #define BOARD_OK 0
@@ -50,7 +51,8 @@
  *  delta_q in A; gain_q / 2^gain_shift = speed words per A LSB.  enc_max, x_to_a, neg_delta_q are derived
  *  constants, generated too (enc_max = 2^bits - 1, x_to_a = ki_shift - frac, neg_delta_q = -delta_q).
  *  fade / envfade (docs/compensators.md): vf_q in A, kf_q / 2^kf_shift = delta / v_f, af_q / 2^af_shift the
- *  envelope lag (state lag1). */
+ *  envelope lag (state lag1); crossfade: r_q / 2^r_shift = r_f (<= 1), ae_q / 2^ae_shift the peak-envelope
+ *  decay (state lag2; lag1 is its one cross lag, a1). */
 typedef struct {
     int64_t x_max_q;        /* integrator clamp, q63 counts * 2^SX */
     uint32_t version;       /* BOARD_COEFFS_VERSION */
@@ -75,6 +77,10 @@ typedef struct {
     int32_t kf_shift;       /* SF */
     int32_t af_q;           /* envelope lag coefficient */
     int32_t af_shift;       /* SE */
+    int32_t r_q;            /* crossfade width share */
+    int32_t r_shift;        /* SR */
+    int32_t ae_q;           /* crossfade peak-envelope decay */
+    int32_t ae_shift;
 } board_coeffs_t;
 
 /** First-order lag (LagStateQ): q63 accumulator acc = y * 2^shift, output y, two saturation counters. */
@@ -109,7 +115,7 @@ typedef struct {
 } board_state_t;
 
 /* The layouts have no padding (checked): a host tool can mirror them field by field. */
-FP_STATIC_ASSERT(sizeof(board_coeffs_t) == 96, board_coeffs_t_is_96_bytes);
+FP_STATIC_ASSERT(sizeof(board_coeffs_t) == 112, board_coeffs_t_is_112_bytes);
 FP_STATIC_ASSERT(sizeof(board_lag_t) == 24, board_lag_t_is_24_bytes);
 FP_STATIC_ASSERT(sizeof(board_state_t) == 112, board_state_t_is_112_bytes);
 

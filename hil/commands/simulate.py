@@ -28,6 +28,8 @@ def add_parser(sub) -> None:
     p.add_argument("--T2", type=finite_float, help="cross scheme: T2 [s]")
     p.add_argument("--v-f-deg", type=finite_float, help="fade, envfade: fade width v_f [deg]")
     p.add_argument("--T-f", type=finite_float, help="envfade: envelope lag time constant T_f [s]")
+    p.add_argument("--r-f", type=finite_float, help="crossfade: fade width share of the peak envelope r_f [0, 1]")
+    p.add_argument("--T-E", type=finite_float, help="crossfade: decay time constant of the peak envelope T_E [s]")
     p.add_argument("--backlash-deg", type=finite_float, help="total backlash [deg]")
     p.add_argument("--amplitude-deg", type=finite_float, help="guidance amplitude A [deg]")
     p.add_argument("--omega", type=finite_float, help="guidance frequency w [rad/s]")
@@ -46,7 +48,8 @@ def params_from_args(args) -> Params:
     ctrl = {k: v for k, v in (("compensator", args.compensator), ("delta_deg", args.delta_deg),
                               ("T1", args.T if args.T is not None else args.T1),
                               ("T2", args.T if args.T is not None else args.T2),
-                              ("v_f_deg", args.v_f_deg), ("T_f", args.T_f)) if v is not None}
+                              ("v_f_deg", args.v_f_deg), ("T_f", args.T_f), ("r_f", args.r_f),
+                              ("T_E", args.T_E)) if v is not None}
     plant = {"backlash_deg": args.backlash_deg} if args.backlash_deg is not None else {}
     guid = {k: v for k, v in (("amplitude_deg", args.amplitude_deg), ("omega_rad_s", args.omega),
                               ("periods", args.periods)) if v is not None}

@@ -24,6 +24,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="tune-out", type=out_dir, metavar="DIR", help="output folder (default: tune-out)")
     p.add_argument("--quick", action="store_true", help="two designs per scheme (a smoke run)")
     p.add_argument("--no-figure", action="store_true", help="skip fronts.png")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run on Dask: 'local' (a LocalCluster on 127.0.0.1, one worker per core) or tcp://HOST:8786; "
+                        "chunks are checkpointed under DIR/chunks and a rerun resumes (default: the batch path here)")
     p.set_defaults(func=run)
 
 
@@ -39,7 +42,7 @@ def run(args) -> int:
         bar.refresh()
     try:
         res = tune(base, schemes, args.out, grids=QUICK_GRIDS if args.quick else GRIDS, progress=progress,
-                   figure=not args.no_figure)
+                   figure=not args.no_figure, scheduler=args.scheduler)
     finally:
         bar.close()
     for s, v in res["schemes"].items():

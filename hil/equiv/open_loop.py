@@ -101,7 +101,7 @@ def _ref_batch_kernel():
     step = njit(cache=True)(reference.controller_step)
 
     @njit(cache=True)
-    def run(c, l_unw, lsb, wl, mode, ki_ts, x_max, delta, a1, a2, gain, w_max, vf, kf, af, w1, w2):
+    def run(c, l_unw, lsb, wl, mode, ki_ts, x_max, delta, a1, a2, gain, w_max, vf, kf, af, rf, ae, w1, w2):
         n, B = c.shape
         for j in range(B):
             x = 0.0
@@ -109,7 +109,7 @@ def _ref_batch_kernel():
             y2 = 0.0
             for i in range(n):
                 f1, f2, x, y1, y2, th, v = step(c[i, j] * lsb, l_unw[i, j] * lsb, x, y1, y2, mode, ki_ts,
-                                                x_max, delta, a1, a2, gain, w_max, vf, kf, af)
+                                                x_max, delta, a1, a2, gain, w_max, vf, kf, af, rf, ae)
                 w1[i, j] = f1 / wl
                 w2[i, j] = f2 / wl
     return run

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_model.board_q import BoardCoeffs
-from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
+from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE
 from firmware_model.fixedpoint import INT16_MAX, INT32_MAX, INT32_MIN, INT64_MAX, INT64_MIN
 
 __all__ = ["WIDTH", "Row", "analyse", "summary"]
@@ -100,6 +100,8 @@ def analyse(k: BoardCoeffs, phi_c=(INT32_MIN, INT32_MAX), phi_l=(INT32_MIN, INT3
         th2 = row("th2 = v - delta", (v[0] - k.delta_q, v[1] - k.delta_q), "q31", "sub_q31 saturates, counter th2")
     elif k.mode in (COMP_FADE, COMP_ENVFADE):
         th1, th2 = _fade_rows(k, v, row)
+    elif k.mode == COMP_CROSSFADE:
+        th1, th2 = _crossfade_rows(k, v, row)
     else:
         th1 = th2 = v
     for i, th in ((1, th1), (2, th2)):
@@ -129,6 +131,36 @@ def _fade_rows(k: BoardCoeffs, v, row):
     b = row("b = rnd(... >> SF)", (_rnd(p[0], k.kf_shift), _rnd(p[1], k.kf_shift)), "q31")
     th1 = row("th1 = v + b", (v[0] + b[0], v[1] + b[1]), "q31", "add_q31 saturates, counter th1")
     th2 = row("th2 = v - b", (v[0] - b[1], v[1] - b[0]), "q31", "add_q31 saturates, counter th2")
+    return th1, th2
+
+
+def _lag_rows(row, i: int, a_q: int, s: int, inp, yiv):
+    y = row(f"y{i} (state, lemma)", yiv, "q31")
+    e = row(f"e{i} = in - y{i}", (inp[0] - y[1], inp[1] - y[0]), "q31", f"sub_q31 saturates, counter e{i}")
+    acc = row(f"acc{i} (state)", ((y[0] << s) - (1 << (s - 1)), (y[1] << s) + (1 << (s - 1))), "q63")
+    inc = row(f"a{i}_q * e{i}", _mul((a_q, a_q), (max(e[0], INT32_MIN), min(e[1], INT32_MAX))), "q63")
+    row(f"acc{i} + a{i}_q * e{i}", (acc[0] + inc[0], acc[1] + inc[1]), "q63", f"mac_q63 saturates, counter acc{i}")
+    return y
+
+
+def _crossfade_rows(k: BoardCoeffs, v, row):
+    """crossfade: lag1 on v, the peak envelope E of |v| in lag2 (decay toward 0, reset to |v|), the bias
+    b = (delta (w - min(a, w)) + w/2) / w with w = max(vf, rnd(r E >> SR)), th = p + min(y1, 0) + b, n + max(y1, 0) - b."""
+    a = row("a = |v|", (0 if v[0] <= 0 <= v[1] else min(abs(v[0]), abs(v[1])), max(abs(v[0]), abs(v[1]))),
+            "q31", "abs_q31 saturates |-2^31| to 2^31-1 (v already counted)")
+    a = (a[0], min(a[1], INT32_MAX))
+    y1 = _lag_rows(row, 1, k.a1_q, k.a1_shift, v, v)
+    env = _lag_rows(row, 2, k.ae_q, k.ae_shift, (0, 0), (0, a[1]))
+    row("acc2 = a << SE (peak reset)", (0, a[1] << k.ae_shift), "q63")
+    rw = row("r_q * E", _mul((k.r_q, k.r_q), env), "q63")
+    w = row("w = max(vf, rnd(r_q E >> SR))", (max(k.vf_q, _rnd(rw[0], k.r_shift)), max(k.vf_q, _rnd(rw[1], k.r_shift))),
+            "q31")
+    num = row("delta_q * (w - min(a, w)) + w/2", (0, k.delta_q * w[1] + (w[1] >> 1)), "q63")
+    b = row("b = num / w (unsigned)", (0, k.delta_q), "q31")
+    s1 = row("p + min(y1, 0)", (min(y1[0], 0), max(v[1], 0)), "q31")
+    s2 = row("n + max(y1, 0)", (min(v[0], 0), max(y1[1], 0)), "q31")
+    th1 = row("th1 = p + min(y1, 0) + b", (s1[0], s1[1] + b[1]), "q31", "add_q31 saturates, counter th1")
+    th2 = row("th2 = n + max(y1, 0) - b", (s2[0] - b[1], s2[1]), "q31", "add_q31 saturates, counter th2")
     return th1, th2
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from firmware_model.board_q import BoardCoeffs, CompileReport
-from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_ENVFADE, COMP_FADE
+from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE
 
 from hil.params import Params
 
@@ -102,10 +102,45 @@ def _bcd_error(coeffs: BoardCoeffs, report: CompileReport, i: int, e_v: float, V
     elif coeffs.mode in (COMP_FADE, COMP_ENVFADE):
         e_th, t_f = _fade_error(coeffs, report, e_v, V, q)
         terms.update(t_f)
+    elif coeffs.mode == COMP_CROSSFADE:
+        e_th, t_f = _crossfade_error(report, e_v, V, q)
+        terms.update(t_f)
     else:
         e_th = e_v
         terms["e_v"] = e_v
     return e_th, terms
+
+
+def _lag_error(report: CompileReport, name: str, e_in: float, R: float, q: float) -> tuple[float, dict]:
+    """The cross scheme's lag bound: e_in + da R / a + (a'/a + 1) q/2 + float evaluation (input range R)."""
+    a, aq, da = report[name].requested, report[name].realised, abs(report[name].abs_error)
+    t = {f"{name}: a_error*R/a": da * R / a, f"{name}: rounding (a'/a+1) q/2": (aq / a + 1.0) * 0.5 * q,
+         f"{name}: float_eval": 4 * U * R / a}
+    return e_in + sum(t.values()), t
+
+
+def _crossfade_error(report: CompileReport, e_v: float, V: float, q: float) -> tuple[float, dict]:
+    """Bound on |th_fix - th_ref| [counts] for crossfade (docs/compensators.md).
+
+    th1 = p + min(y1, 0) + b: e_v + e_lag (lag of v, R = 2V) + e_b.  The peak envelope E (max with a
+    decaying lag, both 1-Lipschitz; input and state in [0, V]) has the lag bound e_E with R = V; w = max(v_f, r E): e_w = r e_E + dr V + q/2 + dv_f.
+    b = delta (w - min(a, w)) / w has slopes <= delta / w <= k_f in a and in w, 1 in delta; the ratio is
+    computed from operands cut to 15 bits (each off by < 1 in 2^14) into u in 2^-16 steps, then rounded:
+    e_b = k_f (e_v + e_w) + d_delta + delta (2^-13 + 2^-16) + q/2 + float evaluation.
+    """
+    e_lag, terms = _lag_error(report, "a1", e_v, 2.0 * V, q)
+    e_env, t_e = _lag_error(report, "a_E", e_v, V, q)        # input 0 (decay) or |v|, state in [0, V]: R = V
+    terms.update(t_e)
+    r, dr = report["r_f"].realised, abs(report["r_f"].abs_error)
+    e_w = r * e_env + dr * V + 0.5 * q + abs(report["v_f"].abs_error)
+    kf = max(report["k_f"].requested, report["k_f"].realised)
+    e_ratio = report["delta"].realised * (2.0 ** -13 + 2.0 ** -16)    # (w - m)/w from 15-bit operands, u in 2^-16
+    e_b = kf * (e_v + e_w) + abs(report["delta"].abs_error) + e_ratio + 0.5 * q + 8 * U * V
+    terms.update({"e_v": e_v, "lag: e_lag": e_lag, "envelope e_E": e_env, "width e_w": e_w,
+                  "bias: k_f*(e_v+e_w)": kf * (e_v + e_w), "bias: delta_error": abs(report["delta"].abs_error),
+                  "bias: ratio delta*(2^-13+2^-16)": e_ratio, "bias: rounding q/2": 0.5 * q,
+                  "bias: float_eval": 8 * U * V})
+    return e_v + e_lag + e_b, terms
 
 
 def _fade_error(coeffs: BoardCoeffs, report: CompileReport, e_v: float, V: float, q: float) -> tuple[float, dict]:

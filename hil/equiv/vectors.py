@@ -64,7 +64,7 @@ def run_case(coeffs: BoardCoeffs, c: list[int], l: list[int]) -> dict:
 
 
 def golden_vectors(params: Params, level: str = "quick",
-                   compensators=("none", "bias", "cross", "fade", "envfade")) -> dict:
+                   compensators=("none", "bias", "cross", "fade", "envfade", "crossfade")) -> dict:
     """Vectors for each compensator of ``params`` (other design values as given)."""
     boards = []
     for comp in compensators:

@@ -134,7 +134,7 @@ def _board(phi_c, thl, bits, lsb, S, b, C):
     cl = _absolute_counts(thl, bits)
     w1, w2, S[0, b], S[1, b], S[2, b], th, v = _controller_step(
         phi_c, cl * lsb, S[0, b], S[1, b], S[2, b], int(C[b, 0]), C[b, 1], C[b, 2], C[b, 3],
-        C[b, 4], C[b, 5], C[b, 6], C[b, 7], C[b, 8], C[b, 9], C[b, 10])
+        C[b, 4], C[b, 5], C[b, 6], C[b, 7], C[b, 8], C[b, 9], C[b, 10], C[b, 11], C[b, 12])
     return w1, w2
 
 

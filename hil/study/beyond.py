@@ -26,6 +26,8 @@ from hil.study.tune import GOAL, goal_margin, meets_goal
 RECOMMENDED = {
     "fade": {"compensator": "fade", "delta_deg": 0.005, "v_f_deg": 0.025},
     "envfade": {"compensator": "envfade", "delta_deg": 0.005, "v_f_deg": 0.025, "T_f": 0.25},
+    "crossfade": {"compensator": "crossfade", "delta_deg": 0.005, "v_f_deg": 0.005, "T1": 0.15, "T2": 0.15,
+                  "r_f": 0.55, "T_E": 20.0},
 }
 #: the paper's schemes the table compares with: name prefixes in results["scenarios"]
 PAPER_ROWS = (("ideal", "ideal"), ("bias at delta*", "bias delta="), ("cross at T = 0.2 s", "cross T=0.2 s"))
@@ -33,16 +35,19 @@ PAPER_ROWS = (("ideal", "ideal"), ("bias at delta*", "bias delta="), ("cross at 
 
 def scenario_name(ctrl: dict) -> str:
     """e.g. 'envfade delta=0.005 deg v_f=0.03 deg T_f=0.5 s (beyond the paper)'."""
-    unit = {"delta_deg": ("delta", "deg"), "v_f_deg": ("v_f", "deg"), "T_f": ("T_f", "s")}
-    parts = [f"{unit[k][0]}={v:g} {unit[k][1]}" for k, v in ctrl.items() if k in unit]
+    unit = {"delta_deg": ("delta", "deg"), "v_f_deg": ("v_f", "deg"), "T_f": ("T_f", "s"), "T1": ("T1", "s"),
+            "r_f": ("r_f", ""), "T_E": ("T_E", "s")}
+    parts = [f"{unit[k][0]}={v:g}{' ' + unit[k][1] if unit[k][1] else ''}" for k, v in ctrl.items() if k in unit]
     return f"{ctrl['compensator']} {' '.join(parts)} (beyond the paper)"
 
 
 def _describe(p: Params, name: str) -> dict:
     c = p.controller
-    return {"name": name, "compensator": c.compensator, "delta_deg": c.delta_deg, "T1": 0.0, "T2": 0.0,
+    cf = c.compensator == "crossfade"
+    return {"name": name, "compensator": c.compensator, "delta_deg": c.delta_deg,
+            "T1": c.T1 if cf else 0.0, "T2": c.T2 if cf else 0.0,
             "v_f_deg": c.v_f_deg, "T_f": c.T_f if c.compensator == "envfade" else 0.0,
-            "backlash_deg": p.plant.backlash_deg}
+            "r_f": c.r_f if cf else 0.0, "T_E": c.T_E if cf else 0.0, "backlash_deg": p.plant.backlash_deg}
 
 
 def _objectives(m: dict, ideal: dict) -> dict:
@@ -94,7 +99,7 @@ def _append_summary(path: Path, results: dict) -> None:
     table = [(label, _find(results, pre)) for label, pre in PAPER_ROWS]
     table += [(s["name"], s) for s in results["scenarios"] if s["name"].endswith("(beyond the paper)")]
     L = ["", "## Beyond the paper", "",
-         "The load-dependent bias (`fade`) and our `envfade` (docs/compensators.md) at the parameters "
+         "The load-dependent bias (`fade`) and our `envfade` and `crossfade` (docs/compensators.md) at the parameters "
          "recommended by `backlash-hil tune`, beside the paper's schemes (same run, same metrics).", "",
          "| scenario | err max [mdeg] | residual [mdeg] | standstill p-p [mdeg] | eta_el | thrust (opp.) | "
          "peak motor torque [%] | err max / ideal | residual / ideal | standstill / ideal | goal |",

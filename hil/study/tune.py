@@ -43,11 +43,14 @@ GRIDS = {
     "cross": {"T": (0.05, 0.1, 0.2, 0.4, 1.0)},
     "fade": {"delta_deg": (0.003, 0.005, 0.0075, 0.01), "v_f_deg": (0.015, 0.02, 0.025, 0.03, 0.04)},
     "envfade": {"delta_deg": (0.004, 0.005, 0.006), "v_f_deg": (0.025, 0.03, 0.035), "T_f": (0.25, 0.5, 1.0)},
+    "crossfade": {"delta_deg": (0.004, 0.005), "v_f_deg": (0.005,), "T": (0.15, 0.2), "r_f": (0.55, 0.6, 0.65),
+                  "T_E": (20.0,)},
 }
 #: --quick: two designs per scheme (smoke tests)
 QUICK_GRIDS = {"bias": {"delta_deg": (0.005, 0.01)}, "cross": {"T": (0.2, 1.0)},
                "fade": {"delta_deg": (0.005,), "v_f_deg": (0.02, 0.03)},
-               "envfade": {"delta_deg": (0.005,), "v_f_deg": (0.03,), "T_f": (0.0, 0.5)}}
+               "envfade": {"delta_deg": (0.005,), "v_f_deg": (0.03,), "T_f": (0.0, 0.5)},
+               "crossfade": {"delta_deg": (0.005,), "v_f_deg": (0.005,), "T": (0.2,), "r_f": (0.6,), "T_E": (20.0,)}}
 #: the robustness set: name -> (plant factors, guidance overrides as factors of the default)
 VARIANTS = {
     "default": ({}, {}),
@@ -123,19 +126,57 @@ def _objectives(m: dict, ideal: dict, ss: float, ss_ideal: float) -> dict:
             "torque_peak_pct": tq}
 
 
+#: drive metrics a Dask chunk returns (the objectives need these only)
+CHUNK_METRICS = ("err_max_mdeg", "residual_mdeg", "eta_el", "opp_fraction", "torque1_peak_pct", "torque2_peak_pct")
+
+
+def _standstill_guidance(base: Params) -> np.ndarray:
+    step, run_s, _ = STANDSTILL
+    return np.full(int(round(run_s / base.controller.Ts)), math.radians(step))
+
+
+def chunk_metrics(base_toml: str, variant_name: str, ctrls_json: str, standstill: bool) -> dict:
+    """One Dask chunk (module level: picklable): the designs ``ctrls_json`` on one variant, as arrays."""
+    base = Params.loads(base_toml)
+    scen = [variant(base, variant_name).replace(controller=c) for c in json.loads(ctrls_json)]
+    if standstill:
+        return {"standstill_pp_mdeg": np.array(_metrics_batch(scen, _standstill_guidance(base), lambda k: None))}
+    ms = _metrics_batch(scen, None, lambda k: None)
+    return {k: np.array([m[k] for m in ms]) for k in CHUNK_METRICS}
+
+
+def _run(base: Params, v: str, rows: list[dict], standstill: bool, tick, scheduler, chunk_dir, chunk_size) -> list:
+    """The rows on variant v, in process (batch path) or as checkpointed Dask chunks (hil.study.dask_runner)."""
+    if scheduler is None:
+        scen = [variant(base, v).replace(controller=c) for c in rows]
+        return _metrics_batch(scen, _standstill_guidance(base) if standstill else None, tick)
+    from hil.study.dask_runner import INPROCESS, run_chunks, run_tag
+    chunks = [(base.dumps(), v, json.dumps(rows[i:i + chunk_size]), standstill) for i in range(0, len(rows), chunk_size)]
+    tag = run_tag("tune", base.to_dict(), v, rows, standstill, chunk_size)
+    res = run_chunks(chunk_metrics, chunks, Path(chunk_dir), tag, scheduler=None if scheduler == "local" else scheduler,
+                     progress=False, desc=f"tune {v}")
+    tick(len(rows))
+    if standstill:
+        return [float(x) for r in res for x in r["standstill_pp_mdeg"]]
+    return [{k: float(r[k][j]) for k in CHUNK_METRICS} for r in res for j in range(len(r[CHUNK_METRICS[0]]))]
+
+
 def evaluate(base: Params, ctrls: Sequence[dict], variants: Sequence[str] | None = None,
-             progress: Callable[[int, int], None] | None = None) -> list[dict]:
+             progress: Callable[[int, int], None] | None = None, scheduler: str | None = None,
+             chunk_dir: str | Path = "tune-chunks", chunk_size: int = 8) -> list[dict]:
     """Objectives of every design (controller overrides) on every variant; one dict per design.
 
     Each dict: ``controller`` (the overrides), ``variants`` {name: objectives}, ``default``,
     ``worst`` (over the variants).  The ideal drive of each variant is simulated alongside.
+    ``scheduler``: None runs the batch path here; ``"local"`` (an embedded LocalCluster on 127.0.0.1),
+    ``"tcp://HOST:8786"`` or ``"inprocess"`` run ``chunk_size`` designs per checkpointed chunk
+    (``chunk_dir``) through :func:`hil.study.dask_runner.run_chunks`; the results are the same.
     """
     ctrls = [dict(c) for c in ctrls]
     variants = tuple(VARIANTS) if variants is None else tuple(variants)
     if "default" not in variants:
         raise ValueError("tune: the robustness set must contain 'default'")
-    ideal = {"compensator": "ideal"}
-    rows = [ideal] + ctrls
+    rows = [{"compensator": "ideal"}] + ctrls
     plant_vars = [v for v in variants if VARIANTS[v][0] or v == "default"]
     total = len(rows) * (len(variants) + len(plant_vars))
     done = [0]
@@ -144,18 +185,11 @@ def evaluate(base: Params, ctrls: Sequence[dict], variants: Sequence[str] | None
         done[0] += k
         if progress:
             progress(done[0], total)
-    # standstill: depends on the plant only (guidance variants share the default plant's)
-    step, run_s, _ = STANDSTILL
-    g_ss = np.full(int(round(run_s / base.controller.Ts)), math.radians(step))
-    ss = {}
-    scen = [variant(base, v).replace(controller=c) for v in plant_vars for c in rows]
-    vals = _metrics_batch(scen, g_ss, tick)
-    for j, v in enumerate(plant_vars):
-        ss[v] = vals[j * len(rows):(j + 1) * len(rows)]
+    run = lambda v, standstill: _run(base, v, rows, standstill, tick, scheduler, chunk_dir, chunk_size)  # noqa: E731
+    ss = {v: run(v, True) for v in plant_vars}          # standstill: the plant's only (guidance variants share it)
     per = {}
-    for v in variants:                      # one batch per guidance (a batch shares the guidance)
-        scen = [variant(base, v).replace(controller=c) for c in rows]
-        ms = _metrics_batch(scen, None, tick)
+    for v in variants:                                  # one batch per guidance (a batch shares the guidance)
+        ms = run(v, False)
         s = ss[v] if v in ss else ss["default"]
         per[v] = [_objectives(ms[i], ms[0], s[i], s[0]) for i in range(1, len(rows))]
     out = []
@@ -205,7 +239,8 @@ def recommend(rows: Sequence[dict]) -> int:
 
 
 def tune(base: Params, schemes: Sequence[str], out_dir: str | Path, grids: dict | None = None,
-         progress: Callable[[int, int], None] | None = None, figure: bool = True) -> dict:
+         progress: Callable[[int, int], None] | None = None, figure: bool = True,
+         scheduler: str | None = None) -> dict:
     """Evaluate every scheme's grid; write tune.json, recommended.toml and fronts.png into ``out_dir``."""
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -215,7 +250,7 @@ def tune(base: Params, schemes: Sequence[str], out_dir: str | Path, grids: dict 
         if s not in grids:
             raise ValueError(f"tune: no parameter grid for compensator {s!r} (tunable: {', '.join(grids)})")
     ctrls = [(s, c) for s in schemes for c in designs(s, grids[s])]
-    rows = evaluate(base, [c for _, c in ctrls], progress=progress)
+    rows = evaluate(base, [c for _, c in ctrls], progress=progress, scheduler=scheduler, chunk_dir=out / "chunks")
     res = {"objectives": OBJECTIVES, "goal": {k: list(v) for k, v in GOAL.items()},
            "variants": list(rows[0]["variants"]) if rows else list(VARIANTS),
            "params": base.to_dict(), "schemes": {}}

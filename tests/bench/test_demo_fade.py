@@ -9,11 +9,13 @@ import sys
 import pytest
 
 
-@pytest.mark.parametrize("comp, impl", [("fade", "python"), ("envfade", "python"),
+@pytest.mark.parametrize("comp, impl", [("fade", "python"), ("envfade", "python"), ("crossfade", "python"),
+                                        pytest.param("crossfade", "c", marks=pytest.mark.needs("cc")),
                                         pytest.param("envfade", "c", marks=pytest.mark.needs("cc"))])
 def test_demo_passes_bit_exact_with_the_new_compensators(tmp_path, comp, impl):
     pf = tmp_path / "p.toml"
-    pf.write_text(f'[controller]\ncompensator = "{comp}"\ndelta_deg = 0.005\nv_f_deg = 0.025\nT_f = 0.25\n')
+    pf.write_text(f'[controller]\ncompensator = "{comp}"\ndelta_deg = 0.005\nv_f_deg = 0.025\nT_f = 0.25\nT1 = 0.15\n'
+                  'r_f = 0.55\nT_E = 20.0\n')
     p = subprocess.run([sys.executable, "-m", "hil.cli", "demo", "--params", str(pf), "--cycles", "3000",
                         "--no-record", "--impl", impl, "--out", "d"], cwd=tmp_path, capture_output=True,
                        text=True, timeout=300)

@@ -84,7 +84,7 @@ designs = st.builds(
     dict, Kv=st.floats(0.5, 20), Ti=st.floats(0.05, 100), T1=st.one_of(st.just(0.0), st.floats(0.002, 5)),
     T2=st.one_of(st.just(0.0), st.floats(0.002, 5)), delta_deg=st.floats(0, 1),
     Ts=st.sampled_from([2.5e-4, 1e-3, 5e-3]), v_f_deg=st.floats(0.001, 90),
-    T_f=st.one_of(st.just(0.0), st.floats(0.002, 5)))
+    T_f=st.one_of(st.just(0.0), st.floats(0.002, 5)), r_f=st.floats(0, 1), T_E=st.floats(0.002, 100))
 
 
 def _compile(design: dict, comp: str, bits: int, N: float) -> q.BoardCoeffs:
@@ -129,7 +129,7 @@ def _numpy_trace(sv, k, c: np.ndarray, l: np.ndarray) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize("comp", ["none", "bias", "cross", "fade", "envfade"])
+@pytest.mark.parametrize("comp", ["none", "bias", "cross", "fade", "envfade", "crossfade"])
 def test_a_million_random_steps_per_design(comp):
     """Each hypothesis example: one design, 1000 boards x 1000 steps = 10^6 steps, all compared."""
     B, n, chunk = 1000, 1000, 100
@@ -160,7 +160,7 @@ def test_a_million_random_steps_per_design(comp):
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-@given(design=designs, comp=st.sampled_from(["none", "bias", "cross", "fade", "envfade"]), bits=st.integers(8, 30),
+@given(design=designs, comp=st.sampled_from(["none", "bias", "cross", "fade", "envfade", "crossfade"]), bits=st.integers(8, 30),
        N=st.floats(10, 1000), seq=st.lists(st.tuples(
            st.one_of(st.integers(I32_MIN, I32_MAX), st.integers(-(1 << 80), 1 << 80),
                      st.sampled_from([I32_MIN, I32_MAX, I32_MAX + 1, I32_MIN - 1, I64_MAX, I64_MIN, 0])),
@@ -177,7 +177,7 @@ def test_scalar_step_equals_board_q_for_any_python_int(design, comp, bits, N, se
 
 
 # ------------------------------------------------------------------ 3. closed loop
-@pytest.mark.parametrize("comp", ["none", "bias", "cross", "fade", "envfade"])
+@pytest.mark.parametrize("comp", ["none", "bias", "cross", "fade", "envfade", "crossfade"])
 def test_closed_loop_identical_to_the_integer_model(comp):
     from hil.sim.loop import run_loop
     p = Params().replace(controller={"compensator": comp})
@@ -215,7 +215,7 @@ def test_init_refuses_a_stale_version_and_bad_coefficients():
     k = _coeffs("bias")
     assert cb.check_coeffs(cb.coeffs_struct(k)) == cb.BOARD_OK
     assert cb.check_coeffs(cb.coeffs_struct(k, version=cb.coeffs_version() - 1)) == cb.BOARD_E_VERSION
-    for field, v in (("bits", 31), ("gain_shift", 63), ("a1_shift", 0), ("mode", 5), ("enc_max", 5),
+    for field, v in (("bits", 31), ("gain_shift", 63), ("a1_shift", 0), ("mode", 6), ("enc_max", 5),
                      ("x_to_a", 0), ("neg_delta_q", 1), ("word_max", 40000), ("x_max_q", -1)):
         c = cb.coeffs_struct(k)
         setattr(c, field, v)

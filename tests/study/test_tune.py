@@ -122,3 +122,25 @@ def test_beyond_adds_one_scenario_per_new_scheme_with_the_same_metrics_keys(tmp_
     assert "## Beyond the paper" in md and "| bias at delta* |" in md and "| cross at T = 0.2 s |" in md
     assert md.count("(beyond the paper) |") == len(beyond.RECOMMENDED)
     assert {r["compensator"] for r in results["beyond"]["schemes"]} == set(beyond.RECOMMENDED)
+
+
+def test_dask_chunks_give_the_batch_path_results_and_resume(tmp_path):
+    base = Params().replace(guidance=SHORT)
+    ctrls = [{"compensator": "envfade", "delta_deg": 0.005, "v_f_deg": 0.025, "T_f": 0.25},
+             {"compensator": "crossfade", "delta_deg": 0.005, "v_f_deg": 0.005, "T1": 0.15, "T2": 0.15, "r_f": 0.55}]
+    variants = ("default", "amplitude 0.2 deg")
+    ref = tune.evaluate(base, ctrls, variants=variants)
+    got = tune.evaluate(base, ctrls, variants=variants, scheduler="inprocess", chunk_dir=tmp_path, chunk_size=2)
+    assert got == ref
+    files = sorted(p.name for p in tmp_path.rglob("chunk_*.npz"))
+    assert len(files) == 2 * (2 + 1)                       # (default + amplitude) runs + 1 standstill, 2 chunks each
+    again = tune.evaluate(base, ctrls, variants=variants, scheduler="inprocess", chunk_dir=tmp_path, chunk_size=2)
+    assert again == ref and sorted(p.name for p in tmp_path.rglob("chunk_*.npz")) == files
+
+
+def test_dask_local_cluster_gives_the_same_objectives(tmp_path):
+    base = Params().replace(guidance=SHORT)
+    ctrls = [{"compensator": "fade", "delta_deg": 0.005, "v_f_deg": 0.025}]
+    ref = tune.evaluate(base, ctrls, variants=("default",))
+    got = tune.evaluate(base, ctrls, variants=("default",), scheduler="local", chunk_dir=tmp_path)
+    assert got == ref
