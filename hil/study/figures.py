@@ -77,6 +77,12 @@ def drive_figure(path: Path, trace, title: str, mirrors: str = "") -> None:
     plt.close(fig)
 
 
+def _eta_top(etas) -> float:
+    """Upper limit of an efficiency axis [%]: 105, or above the largest value (never clip)."""
+    v = [100 * e for e in etas if e is not None and np.isfinite(e)]
+    return max([105.0] + [1.05 * x for x in v])
+
+
 def sweep_figures(out: Path, results: dict) -> None:
     s1, s2 = results["sweep"], results["sweep_2x_backlash"]
     fig, ax = plt.subplots(figsize=(10, 5))
@@ -84,10 +90,11 @@ def sweep_figures(out: Path, results: dict) -> None:
     ax.plot(s2["T"], np.array(s2["eta_el"]) * 100, "s--", label=f"backlash {s2['backlash_deg']:g} deg (2x)")
     for s, c in ((s1, "C0"), (s2, "C1")):
         if s["transition_T"] is not None:
-            ax.axvline(s["transition_T"], color=c, ls=":", lw=1)
+            ax.axvline(s["transition_T"], color=c, ls=":", lw=1,
+                       label=f"transition T* = {s['transition_T']:.3g} s ({s['backlash_deg']:g} deg)")
     ax.set_xlabel("T1 = T2 [s]")
     ax.set_ylabel(r"$\eta_{el}$ [%]")
-    ax.set_ylim(0, 100)
+    ax.set_ylim(0, _eta_top(s1["eta_el"] + s2["eta_el"]))
     ax.grid(alpha=0.3)
     ax.legend(**OUTSIDE)
     ax.set_title("Efficiency vs the cross scheme's time constant - like the paper's Fig. 9")
@@ -99,7 +106,7 @@ def sweep_figures(out: Path, results: dict) -> None:
     T = np.array(s1["T"])
     ax.plot(T, np.array(s1["eta_el"]) * 100, "k-o", label=r"$\eta_{el}$ [%]")
     ax.set_ylabel(r"$\eta_{el}$ [%]")
-    ax.set_ylim(0, 105)
+    ax.set_ylim(0, _eta_top(s1["eta_el"]))
     a2 = ax.twinx()
     a2.plot(T, s1["torque1_peak_pct"], "C0-^", label="motor 1 peak torque")
     a2.plot(T, s1["torque2_peak_pct"], "C1-v", label="motor 2 peak torque")
