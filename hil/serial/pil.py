@@ -165,6 +165,9 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     if report:
         from ..bench.report import write_report
         files.update(write_report(res, out_dir))
+        if "summary" in files:                  # the figures only a target gives, after the bench's summary
+            with open(files["summary"], "a") as fh:
+                fh.write("\n" + format_target(target) + "\n")
     return PilResult(BenchResult(res, rec, {k: str(v) for k, v in files.items()}), bre, target)
 
 

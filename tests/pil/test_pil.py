@@ -92,6 +92,7 @@ def test_killing_qemu_mid_run_is_a_board_loss_and_leaves_no_orphan(tmp_path):
     assert r.bridge["board_silences"] >= 1
     assert not _alive(seen["pid"])
     assert (tmp_path / "report.json").exists()
+    assert "BOARD LOST" in (tmp_path / "summary.txt").read_text()
 
 
 @qemu
