@@ -113,3 +113,22 @@ def test_harness_run_injects_faults(pytester):
     r.assert_outcomes(passed=1)
     r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "-k", "external", "--hil-board", "external")
     r.assert_outcomes(passed=1)
+
+
+@pytest.mark.slow
+def test_plugin_100_runs_on_udp_loopback_without_a_failure(pytester):
+    """Issue 13 item 12: the plugin on udp_loopback lost the last command in 2 of 30 runs (the plant's
+    feedback past the end overtook the board's last command at the host); 6 of 30 here before the fix."""
+    from hil.wire.transport import free_udp_block
+    pytester.makepyfile(test_repeat="""
+        import pytest
+
+        @pytest.mark.parametrize("i", range(100))
+        def test_run(hil_harness, i):
+            res = hil_harness.run("harmonic", cycles=300, record=False)
+            assert res.passed, hil_harness.explain(res)
+            assert res.results["shadow"]["checked"] == 300
+    """)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-interface", "udp_loopback",
+                                      "--hil-channel", f"127.0.0.1:{free_udp_block()}")
+    r.assert_outcomes(passed=100)

@@ -75,7 +75,7 @@ class Host(Node):
                  lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
                  guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None,
-                 progress=None):
+                 progress=None, end_grace: float = 1.0):
         if not 1 <= lead <= 7:
             raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
         super().__init__(bus, proto, tx=["HOST_SETPOINT", "HOST_HEARTBEAT"],
@@ -94,6 +94,7 @@ class Host(Node):
         self.start_timeout = start_timeout
         self.stall_timeout = stall_timeout
         self.end_timeout = end_timeout
+        self.end_grace = end_grace         # [s] after the feedback past the last cycle: wait for its command
         phi = guidance_angles(params, self.n) if guidance is None else np.asarray(guidance, dtype=float)
         if phi.shape != (self.n,):
             raise ValueError(f"guidance must have shape ({self.n},), got {phi.shape}")
@@ -182,6 +183,9 @@ class Host(Node):
         self._cmd_i0 = 0
         self._snap = None
         self._sp_next = 0
+        # the plant's feedback past the last cycle may overtake the board's last command (udp_loopback
+        # sends to each peer in turn): wait up to end_grace for it instead of ending the run at once
+        self._t_past_end = None
         self._stream_to(self.lead)
         self.state = P.STATE_RUN
         self._heartbeat(force=True)
@@ -220,6 +224,8 @@ class Host(Node):
             msg = self._next_frame()
             now = time.monotonic()
             if msg is None:
+                if self._t_past_end is not None and now - self._t_past_end > self.end_grace:
+                    break
                 if now - t_last > self.stall_timeout:
                     rec.aborted = f"bus stalled: no frame for {self.stall_timeout:g} s at cycle {self._k_fb}"
                     break
@@ -237,6 +243,8 @@ class Host(Node):
                 recorder(msg)
             if r is not None and handlers[msg.arbitration_id](rec, r[0], r[1], r[2], msg):
                 break
+            if self._t_past_end is not None and now - self._t_past_end > self.end_grace:
+                break                      # the last command is lost for good
             if now - self._t_hb >= 0.1:
                 self._heartbeat()
                 if self.progress is not None and now - t_prog >= 1.0:
@@ -275,7 +283,9 @@ class Host(Node):
                 self._sp_next = k_est + 1
         self._stream_to(k_fb + 1 + self.lead)
         n = self.n
-        return k_fb >= n or (self._last_cmd_k >= n - 1 and k_fb >= n - 1)
+        if k_fb >= n and self._t_past_end is None:
+            self._t_past_end = time.monotonic()
+        return self._last_cmd_k >= n - 1 and k_fb >= n - 1
 
     def _on_command(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
         # the board answers feedback frames in order, one command each; a command answers a feedback the
