@@ -275,6 +275,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "cycle_reanchors": [list(r) for r in rec.reanchors],
         "cycle_reanchors_refused": [list(r) for r in rec.reanchors_refused],
         "node_states": dict(rec.fault_reports),
+        "wall_clock": {"start": rec.t_start, "end": rec.t_end, "duration_s": rec.t_end - rec.t_start},
         "params": params.to_dict(),
     }
     res["_series"] = series

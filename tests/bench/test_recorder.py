@@ -89,3 +89,36 @@ def test_lockstep_stamps_are_the_simulated_time_in_send_order():
     assert [t - a[0] for t in a] == pytest.approx([0.0, 95e-6, 190e-6, 285e-6])
     st.new_cycle(1)
     assert st(_msg(0)) > b                                    # same cycle again: later, never earlier
+
+
+def test_a_lockstep_run_replays_at_the_simulated_pace(tmp_path):
+    """Issue 14 item 1: the stamps were the wall clock of a run ~4x faster than real time (and 28 % of
+    them earlier than a frame before them).  Now they lie on the simulated time axis: non-decreasing in
+    both logs, the feedback of cycle k exactly k Ts after cycle 0's, and python -m can.player takes the
+    simulated time to replay the run, while the wall clock stays in the report."""
+    import json
+    import subprocess
+    import sys
+    from hil.bench.harness import run_in_process
+    from hil.params import Params
+    n = 1000
+    res = run_in_process(Params(), tmp_path, n_cycles=n)
+    Ts = Params().controller.Ts
+    for name in ("bus.log", "bus.blf"):
+        frames = read_log(tmp_path / name)
+        ts = [m.timestamp for m in frames]
+        assert all(b >= a for a, b in zip(ts, ts[1:])), name
+        fb = [m.timestamp for m in frames if m.arbitration_id == PROTO.ID_FEEDBACK]
+        assert fb[n - 1] - fb[0] == pytest.approx((n - 1) * Ts, abs=2e-6), name
+    wall = json.loads((tmp_path / "report.json").read_text())["wall_clock"]
+    assert wall["duration_s"] > 0 and wall["start"] > 1.6e9
+    # python -m can.player paces a replay with can.MessageSync: time that loop itself (no interpreter start)
+    t0 = time.monotonic()
+    k = sum(1 for _ in can.MessageSync(can.LogReader(tmp_path / "bus.log"), timestamps=True, gap=0.0))
+    took = time.monotonic() - t0
+    span = fb[-1] - fb[0]
+    assert k == len(frames)
+    assert 0.95 * span < took < 1.3 * span + 0.2, (took, span, wall["duration_s"])
+    p = subprocess.run([sys.executable, "-m", "can.player", "-i", "virtual", "-c", "replay-test",
+                        str(tmp_path / "bus.log")], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
