@@ -7,7 +7,7 @@ import time
 from hil.argtypes import out_dir
 from hil.wire import protocol as P
 from hil.wire.recorder import graceful_signals
-from hil.commands.run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
+from hil.commands.run import add_scenario_arguments, log_files, progress_bar, report_and_exit, scenario_params
 
 
 def add_parser(sub) -> None:
@@ -37,13 +37,15 @@ def run(args) -> int:
     print(f"demo: {n} cycles ({n * params.controller.Ts:.1f} s simulated), {args.clock}, compensator "
           f"{params.controller.compensator}, virtual bus in one process ...", flush=True)
     t0 = time.perf_counter()
+    logs = log_files(args)                 # a bad --log is refused before anything starts
     bar, progress = progress_bar("demo")
     with graceful_signals() as stop:
         try:
             res = harness.run_in_process(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                                          record=not args.no_record, stop_event=stop,
                                          max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
-                                         progress=progress, board_factory=_board_factory(args.impl))
+                                         progress=progress, board_factory=_board_factory(args.impl),
+                                         log_files=logs)
         except harness.BenchError as e:
             print(f"backlash-hil demo: {e}", file=sys.stderr)
             return 2

@@ -5,7 +5,7 @@ import sys
 import time
 
 from hil.argtypes import out_dir
-from hil.commands.run import add_scenario_arguments, progress_bar, report_and_exit, scenario_params
+from hil.commands.run import add_scenario_arguments, log_files, progress_bar, report_and_exit, scenario_params
 from hil.wire.recorder import graceful_signals
 
 
@@ -51,7 +51,7 @@ def run(args) -> int:
         try:
             r = run_pil(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                         record=not args.no_record, stop_event=stop, max_miss_rate=args.max_miss_rate,
-                        icount=icount, progress=progress)
+                        icount=icount, progress=progress, log_files=log_files(args))
         except (BenchError, RuntimeError) as e:
             print(f"backlash-hil pil: {e}", file=sys.stderr)
             return 2

@@ -26,6 +26,10 @@ def add_scenario_arguments(p) -> None:
     g.add_argument("--max-miss-rate", type=fraction, default=1e-3, metavar="R",
                    help="realtime: largest deadline-miss rate that passes (default 0.001)")
     g.add_argument("--no-record", action="store_true", help="do not write the BLF/candump logs")
+    g.add_argument("--log", nargs="+", metavar="FILE", default=None,
+                   help="record every frame into these files instead of OUT/bus.blf and OUT/bus.log; the suffix "
+                        "picks the format as python-can's can.Logger does: .blf .log (candump -L) .asc .trc .csv "
+                        "(.mf4 with asammdf)")
     g.add_argument("--rt-priority", type=priority, metavar="P",
                    help="run the plant and board SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
 
@@ -89,14 +93,27 @@ def progress_bar(desc: str):
 def report_and_exit(res, out) -> int:
     sys.stdout.write(open(res.files["summary"]).read() if "summary" in res.files else "")
     print(f"report: {out}/report.json, {out}/summary.txt" + (f", {res.files['png']}" if "png" in res.files else ""))
-    if "blf" in res.files:
-        print(f"frames: {res.files['blf']}, {res.files['log']}")
+    frames = [v for k, v in res.files.items() if k not in ("json", "summary", "png")]
+    if frames:
+        print(f"frames: {', '.join(frames)}")
     return 0 if res.passed else 1
+
+
+def log_files(args):
+    """``--log FILE ...``: the recording files, checked before the run (one-line error for a bad suffix)."""
+    if not getattr(args, "log", None):
+        return None
+    from hil.wire.recorder import FORMATS
+    for f in args.log:
+        if not any(f.lower().endswith(s) for s in FORMATS):
+            raise ValueError(f"--log {f}: unknown recording format (known: {', '.join(FORMATS)})")
+    return args.log
 
 
 def run(args) -> int:
     from hil.bench import harness
     params = scenario_params(args)
+    logs = log_files(args)                 # a bad --log is refused before anything starts
     bar, progress = progress_bar("run")
     with graceful_signals() as stop:
         try:
@@ -105,7 +122,7 @@ def run(args) -> int:
                 try:
                     res = harness.run_attached(bus, params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
-                                               max_miss_rate=args.max_miss_rate,
+                                               max_miss_rate=args.max_miss_rate, log_files=logs,
                                                start_timeout=args.start_timeout, progress=progress)
                 finally:
                     bus.shutdown()
@@ -113,7 +130,8 @@ def run(args) -> int:
                 res = harness.run_subprocesses(params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
                                                max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
-                                               transport=args.transport, progress=progress)
+                                               transport=args.transport, progress=progress,
+                                               log_files=logs)
         except harness.BenchError as e:
             print(f"backlash-hil run: {e}", file=sys.stderr)
             return 2

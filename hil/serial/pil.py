@@ -54,9 +54,10 @@ def target_figures(diag: dict, icount: bool) -> dict:
 def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep", n_cycles: int | None = None,
             lead: int = 4, record: bool = True, report: bool = True, stop_event: threading.Event | None = None,
             max_miss_rate: float = 1e-3, icount: bool | None = None, silence_s: float = 0.05,
-            cmd_timeout: float = 1.0, during=None, progress=None) -> PilResult:
+            cmd_timeout: float = 1.0, during=None, progress=None, log_files=None) -> PilResult:
     """One PIL run (see the module docstring); ``during(qemu, bridge)`` runs in a thread alongside
-    (fault tests: kill QEMU).  ``icount`` defaults to True in lockstep, False in realtime."""
+    (fault tests: kill QEMU).  ``icount`` defaults to True in lockstep, False in realtime.
+    ``log_files``: recording files (suffix picks the format), default out_dir/bus.blf and bus.log."""
     import can
 
     from ..bench.harness import BenchResult, Host, analyze
@@ -75,7 +76,7 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     qemu = QemuBoard(img.elf, icount_shift=ICOUNT_SHIFT if icount else None, log=out_dir / "qemu.log").start()
     channel = f"backlash-hil-pil-{os.getpid()}-{time.monotonic_ns()}"
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]     # plant, host, bridge
-    recorder = Recorder(out_dir / "bus") if record else None
+    recorder = Recorder(out_dir / "bus", files=log_files) if record else None
     node_stop = threading.Event()
     link = bridge = None
     t_hello: list[float] = []
