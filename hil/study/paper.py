@@ -92,10 +92,22 @@ def _worker_kernel(kernel: str) -> str:
     return kernel
 
 
+def drive_metrics(trs: list[Trace]) -> list[dict]:
+    """hil.sim.metrics.drive_metrics of each trace with BLAS on one thread.
+
+    The residual's least-squares fit (LAPACK) differs in the last bit between 1 and 2 BLAS threads
+    (1.5920987939899738 vs ...736 mdeg, the default none scenario); Dask workers run BLAS on one
+    thread, so the study does too, wherever it runs: the same numbers in-process and on any cluster.
+    """
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1, user_api="blas"):
+        return [mx.drive_metrics(t) for t in trs]
+
+
 def _metrics_chunk(scenarios: list[Params], kernel: str, keep: bool) -> tuple[list[dict], list | None]:
     """Worker side: drive metrics of a chunk (and its traces when ``keep``)."""
     trs = simulate_batch(scenarios, kernel=_worker_kernel(kernel), threads=1)
-    return [mx.drive_metrics(t) for t in trs], (trs if keep else None)
+    return drive_metrics(trs), (trs if keep else None)
 
 
 def _standstill_chunk(scenarios: list[Params], kernel: str) -> list[float]:
@@ -139,7 +151,7 @@ class Progress:
         """Drive metrics of each scenario (and the traces when ``keep_traces``), here or on the cluster."""
         if self.client is None:
             trs = self.batch(scenarios)
-            return [mx.drive_metrics(tr) for tr in trs], (trs if keep_traces else None)
+            return drive_metrics(trs), (trs if keep_traces else None)
 
         def done(k: int) -> None:
             self.done += k

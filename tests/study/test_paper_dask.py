@@ -11,7 +11,9 @@ def _numbers(res: dict) -> dict:
 
 
 def test_paper_study_on_two_workers_equals_in_process(tmp_path):
-    base = Params().replace(guidance={"omega_rad_s": 0.5, "periods": 1.0, "steady_periods": 0.5})
+    # a steady window of 62,832 samples, as the default study's: LAPACK's lstsq is thread-count
+    # dependent there (hil.study.paper.drive_metrics pins BLAS to one thread)
+    base = Params().replace(guidance={"periods": 2.0, "steady_periods": 2.0})
     local = run_study(base, tmp_path / "local", figures=False)
     with dr.Cluster(None, n_workers=2) as client:
         remote = run_study(base, tmp_path / "dask", figures=False, client=client)
