@@ -80,7 +80,8 @@ def standstill_pp(batch: list[Params], kernel: str = "vec", client=None) -> list
     return [mx.standstill_pp_mdeg(tr, STANDSTILL_RUN_S - STANDSTILL_WINDOW_S) for tr in trs]
 
 
-#: scenarios per unit of work on Dask (two lane groups of the batch kernel)
+#: at most this many scenarios per unit of work on Dask (two lane groups of the batch kernel);
+#: fewer when that leaves a worker idle (whole lane groups of 16, spread over the workers)
 DASK_CHUNK = 32
 
 
@@ -117,7 +118,10 @@ def _standstill_chunk(scenarios: list[Params], kernel: str) -> list[float]:
 def _remote(client, fn, scenarios: list[Params], kernel: str, *args, on_done=None) -> list:
     """fn(chunk, kernel, *args) for chunks of DASK_CHUNK scenarios on ``client``, results in order."""
     from dask.distributed import as_completed
-    chunks = [scenarios[a:a + DASK_CHUNK] for a in range(0, len(scenarios), DASK_CHUNK)]
+    from virtual_plant.model import LANES
+    nw = max(1, len(client.scheduler_info().get("workers", {})))
+    size = min(DASK_CHUNK, max(LANES, LANES * -(-len(scenarios) // (nw * LANES))))   # every worker gets work
+    chunks = [scenarios[a:a + size] for a in range(0, len(scenarios), size)]
     futs = [client.submit(fn, c, kernel, *args, pure=False) for c in chunks]
     idx = {f.key: j for j, f in enumerate(futs)}
     out = [None] * len(futs)
