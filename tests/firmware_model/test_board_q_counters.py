@@ -7,11 +7,13 @@ Written for the survivors of the mutation run of docs/fixed-point.md.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from firmware_model import fixedpoint as fx
 from firmware_model.board_q import (COUNTERS, BoardStateQ, LagStateQ, board_init, board_reset, board_step,
-                                    lag_step_q31)
+                                    compile_board, lag_step_q31)
 from hil.equiv.boards import compile_params
 from hil.params import Params
 
@@ -107,21 +109,64 @@ def test_lag_counts_a_saturated_difference_and_a_saturated_accumulator():
     assert (s.sat_e, s.sat_acc) == (0, 2)
 
 
-def test_cross_lag_counters_count_in_the_step():
-    """A lag state beyond what the inputs can reach (corrupted memory) is counted, never raises."""
-    k = compile_params(Params().replace(controller={"compensator": "cross"}))[0]
+def _cross():
+    return compile_params(Params().replace(controller={"compensator": "cross"}))[0]
+
+
+@pytest.mark.parametrize("lag, field, y, acc, sign, counter", [
+    ("lag1", "e", fx.INT32_MAX, 0, -1, "e1"),                # lag 1 follows n <= 0: n - y1 < -2^31
+    ("lag1", "acc", 0, fx.INT64_MIN + 1, -1, "acc1"),        # acc1 + a1 n below q63
+    ("lag2", "e", fx.INT32_MIN, 0, 1, "e2"),                 # lag 2 follows p >= 0: p - y2 > 2^31 - 1
+    ("lag2", "acc", 0, fx.INT64_MAX - 1, 1, "acc2"),         # acc2 + a2 p above q63
+])
+def test_cross_lag_counters_count_each_saturated_step(lag, field, y, acc, sign, counter):
+    """A lag state the inputs cannot reach (corrupted memory) is counted once per step, never raises."""
+    k = _cross()
     st = board_init(k)
     H = 1 << (k.bits - 1)
-    st.lag1.y, st.lag1.acc = fx.INT32_MAX, fx.INT64_MAX                 # lag 1 follows n <= 0: y1 > 0 is foreign
-    st.lag2.y, st.lag2.acc = fx.INT32_MIN, fx.INT64_MIN
-    for _ in range(2):
-        board_step(st, k, -(H - 1), 0)                                  # n very negative: n - y1 < -2^31
-    c = st.counters()
-    assert c["e1"] == 2 and c["acc1"] == 0
     for _ in range(3):
-        board_step(st, k, H - 1, 0)                                     # p very positive: p - y2 > 2^31 - 1
-    c = st.counters()
-    assert c["e2"] >= 1
+        s = getattr(st, lag)
+        s.y, s.acc = y, acc
+        board_step(st, k, sign * (H - 1), 0)
+    assert _counts(st).get(counter) == 3, _counts(st)
+
+
+def test_pi_output_saturation_is_counted_each_step():
+    """v = theta 2^F + rnd(x) beyond q31.  Compiled designs cannot get there (F is chosen so that half a
+    turn + x_max fits); a coefficient block with a smaller integrator shift can: it is counted, never raises."""
+    k0 = _cross()
+    k = dataclasses.replace(k0, ki_shift=k0.frac + 1)
+    assert k.x_to_a == 1                                                # integrator shift
+    st = board_init(k)
+    for _ in range(3):
+        st.x_acc = fx.INT32_MAX << k.x_to_a                   # rnd(x_acc >> x_to_a) = 2^31 - 1
+        board_step(st, k, 1000, 0)
+        assert st.v == fx.INT32_MAX
+    assert st.sat_v == 3
+
+
+@pytest.mark.parametrize("x_lsb", [1, -1])
+def test_one_lsb_of_v_goes_to_its_own_channel(x_lsb):
+    """cross: p = max(v, 0), n = min(v, 0); v = +-1 LSB of A (theta = 0, x = +-1) is not lost."""
+    k = _cross()
+    st = board_init(k)
+    st.x_acc = x_lsb << k.x_to_a
+    board_step(st, k, 0, 0)
+    assert st.theta == 0 and st.v == x_lsb
+    if x_lsb > 0:
+        assert st.th1 == 1 + st.lag1.y and st.lag1.y == 0      # p = 1, n = 0
+    else:
+        assert st.th2 == -1 + st.lag2.y and st.lag2.y == 0     # n = -1, p = 0
+
+
+@pytest.mark.parametrize("name, value", [("gear_ratio", True), ("gear_ratio", float("nan")),
+                                         ("omega_rated", float("inf"))])
+def test_compile_refuses_non_numbers_with_one_exact_line(name, value):
+    p = Params()
+    args = {"gear_ratio": p.plant.gear_ratio, "omega_rated": p.plant.omega_rated, name: value}
+    label = {"gear_ratio": "gear_ratio", "omega_rated": r"omega_rated \[rad/s\]"}[name]
+    with pytest.raises(ValueError, match=rf"^compile_board: {label} = {value!r} must be a finite number$"):
+        compile_board(p.controller, args["gear_ratio"], args["omega_rated"], p.interface.load_encoder_bits)
 
 
 def test_compile_report_lookup_and_lines():
