@@ -44,8 +44,13 @@ SCENARIOS = ("harmonic", "hold")
 BOARD_KINDS = ("model", "external", "qemu-m4")
 _OPTIONS = (
     # name, default, help
-    ("interface", "virtual", "python-can interface of the bench bus (virtual, socketcan, ...)"),
-    ("channel", None, "bench channel (default: a private channel per test on virtual; vcan0 otherwise)"),
+    ("interface", None, "python-can interface of the bench bus (virtual, socketcan, udp_loopback, ...; default: "
+                        "python-can's configuration -- CAN_INTERFACE, its config files -- else virtual)"),
+    ("channel", None, "bench channel (default: python-can's configuration, else a private channel per test on "
+                      "virtual; vcan0 otherwise)"),
+    ("bitrate", None, "bus bitrate [bit/s] (default: python-can's configuration; lockstep log stamps: 1 Mbit/s)"),
+    ("can-config", None, "a python-can config file (as --can-config of the CLI)"),
+    ("can-context", None, "the section of the python-can config file to use"),
     ("board", "model", "model: run the integer board model in-process; external: a board is on the channel; "
                        "qemu-m4: the C board as firmware on QEMU's Cortex-M4 (docs/pil.md)"),
     ("params", None, "parameter TOML file (default: built-in parameters)"),
@@ -65,6 +70,7 @@ class HilConfig:
     start_timeout: float = 20.0
     bus_kwargs: dict = dataclasses.field(default_factory=dict)
     cmd_timeout: float = 1.0          # lockstep plant: wait this long for a command (lower it for fault runs)
+    bitrate: int | None = None
 
     def __post_init__(self):
         if self.board not in BOARD_KINDS:
@@ -73,6 +79,8 @@ class HilConfig:
             raise ValueError(f"hil clock must be lockstep or realtime, got {self.clock!r}")
         if not self.start_timeout > 0:
             raise ValueError(f"hil start timeout must be > 0 s, got {self.start_timeout!r}")
+        if self.bitrate is not None and not (isinstance(self.bitrate, int) and self.bitrate > 0):
+            raise ValueError(f"hil bitrate must be a positive integer [bit/s], got {self.bitrate!r}")
 
     def replace(self, **kw) -> "HilConfig":
         return dataclasses.replace(self, **kw)
@@ -106,11 +114,34 @@ def _opt(config, name: str):
     return v if v is not None else config.getini(key)
 
 
+def python_can_config(interface=None, channel=None, bitrate=None, config_file=None, context=None) -> dict:
+    """The bus configuration as the CLI finds it (``hil.wire.transport.make_bus``): the explicit values,
+    then ``config_file`` / ``context``, then python-can's own sources (CAN_* environment, its config
+    files); ``{"interface": "virtual"}`` plus the explicit values when nothing configures an interface."""
+    import can
+    explicit = {k: v for k, v in dict(interface=interface, channel=channel, bitrate=bitrate).items() if v is not None}
+    if config_file is not None and not os.path.isfile(config_file):
+        raise pytest.UsageError(f"--hil-can-config: python-can config file not found: {config_file}")
+    try:
+        return dict(can.util.load_config(path=config_file, config=dict(explicit), context=context))
+    except can.exceptions.CanInterfaceNotImplementedError:
+        return {"interface": "virtual", **explicit}
+
+
 @pytest.fixture
 def hil_config(pytestconfig) -> HilConfig:
-    """The bench configuration from ``--hil-*`` options or ``hil_*`` ini values."""
-    return HilConfig(interface=_opt(pytestconfig, "interface"), channel=_opt(pytestconfig, "channel"),
-                     board=_opt(pytestconfig, "board"), params_path=_opt(pytestconfig, "params"),
+    """The bench configuration from ``--hil-*`` options or ``hil_*`` ini values, and python-can's own
+    configuration (CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE, its config files) for what they leave open."""
+    bitrate = _opt(pytestconfig, "bitrate")
+    try:
+        bitrate = int(bitrate) if bitrate not in (None, "") else None
+    except ValueError:
+        raise pytest.UsageError(f"--hil-bitrate must be an integer [bit/s], got {bitrate!r}") from None
+    cfg = python_can_config(_opt(pytestconfig, "interface") or None, _opt(pytestconfig, "channel") or None,
+                            bitrate, _opt(pytestconfig, "can-config") or None, _opt(pytestconfig, "can-context") or None)
+    extra = {k: v for k, v in cfg.items() if k not in ("interface", "channel", "bitrate")}
+    return HilConfig(interface=cfg["interface"], channel=cfg.get("channel"), bitrate=cfg.get("bitrate"),
+                     bus_kwargs=extra, board=_opt(pytestconfig, "board"), params_path=_opt(pytestconfig, "params"),
                      clock=_opt(pytestconfig, "clock"),
                      start_timeout=float(_opt(pytestconfig, "start-timeout")))
 
@@ -142,7 +173,7 @@ def hil_channel(hil_config) -> str:
 
 def _open(cfg: HilConfig, channel: str):
     from hil.wire.transport import make_bus
-    return make_bus(interface=cfg.interface, channel=channel, **cfg.bus_kwargs)
+    return make_bus(interface=cfg.interface, channel=channel, bitrate=cfg.bitrate, **cfg.bus_kwargs)
 
 
 @pytest.fixture
@@ -239,6 +270,7 @@ class Harness:
         self.plant = plant
         self.board = board
         self.runs = 0
+        self._baselines: dict = {}
 
     def scenario_params(self, scenario: str):
         """The parameters of a scenario: ``harmonic`` = phi_c = A sin(w t) of ``[guidance]``;
@@ -250,26 +282,65 @@ class Harness:
         raise ValueError(f"unknown scenario {scenario!r} (known: {', '.join(SCENARIOS)})")
 
     def run(self, scenario: str = "harmonic", cycles: int | None = None, *, record: bool = True,
-            report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3, faults=None, seed: int = 1):
+            report: bool = False, lead: int = 4, max_miss_rate: float = 1e-3, faults=None, seed: int = 1,
+            baseline: bool = True):
         """One run of ``scenario`` for ``cycles`` control cycles (default: ``[guidance] periods``).
 
         ``faults``: :class:`hil.faults.campaign.Fault` list (or a ``FaultPlan``) injected into the
         plant's, board's and harness's frames during this run (cycles count from the run's
         start); ``results["faults"]`` then holds the injection counts and the nodes' watchdog
-        reports in the schema of ``backlash-hil faults`` (docs/faults.md).
+        reports in the schema of ``backlash-hil faults`` (docs/faults.md), and
+        ``results["assessment"]`` the same assessment as ``backlash-hil faults``
+        (:func:`hil.faults.assessment.assess`; ``safe`` and ``recovered`` against a fault-free
+        baseline of the same scenario and length, run once per harness when ``baseline``):
+        :meth:`fault_verdict` sums it up.
         Returns :class:`hil.bench.harness.BenchResult` (``.passed``, ``.results``, ``.files``);
         raises :class:`hil.bench.harness.BenchError` if the nodes are not there.
         """
-        from hil.bench.runner import Attached, run_bench
         params = self.scenario_params(scenario)
+        hooks = self._arm(faults, seed)
+        if not hooks:
+            return self._run(scenario, params, cycles, lead, record, report, max_miss_rate, ())
+        from hil.faults.assessment import FaultRun, Probe, ProbeHook, assess
+        base = self._baseline(scenario, params, cycles, lead) if baseline else None
+        probe = Probe()
+        res = self._run(scenario, params, cycles, lead, record, report, max_miss_rate,
+                        hooks + (ProbeHook(probe, self.faults.clock),))
+        res.results["assessment"] = assess(FaultRun(hooks[0].plan, res.results, probe, res.record), params, base)
+        return res
+
+    def _run(self, scenario, params, cycles, lead, record, report, max_miss_rate, hooks):
+        from hil.bench.runner import Attached, run_bench
         self.runs += 1
         out = self.out_dir / f"run{self.runs}-{scenario}"
         topo = Attached(self.bus, plant=self.plant, board=self.board, start_timeout=self.config.start_timeout)
         return run_bench(params, topo, out, clock=self.config.clock, n_cycles=cycles, lead=lead, record=record,
-                         report=report, max_miss_rate=max_miss_rate, hooks=self._arm(faults, seed))
+                         report=report, max_miss_rate=max_miss_rate, hooks=hooks,
+                         bitrate=self.config.bitrate or 1e6)
 
-    def _arm(self, faults, seed) -> tuple:
-        if not faults:
+    def _baseline(self, scenario, params, cycles, lead):
+        """The fault-free run of the same scenario and length (lockstep runs are deterministic), once."""
+        from hil.faults.assessment import FaultRun, Probe, ProbeHook
+        from hil.faults.injection import FaultPlan
+        key = (scenario, cycles, lead)
+        if key not in self._baselines:
+            probe = Probe()
+            hooks = self._arm(FaultPlan([]), 1, empty_ok=True) + (ProbeHook(probe, self.faults.clock),)
+            res = self._run(f"{scenario}-baseline", params, cycles, lead, False, False, 1.0, hooks)
+            self._baselines[key] = FaultRun(hooks[0].plan, res.results, probe, res.record)
+        return self._baselines[key]
+
+    @staticmethod
+    def fault_verdict(res) -> dict:
+        """detected / reported / safe / recovered of a run with faults, and ``handled`` (all four), from
+        ``results["assessment"]`` (criteria: docs/faults.md)."""
+        from hil.faults.assessment import row_passed
+        a = res.results["assessment"]
+        return {"detected": a["detected"], "reported": a["reported"], "safe": a["safe"],
+                "recovered": a["recovered"], "handled": row_passed(a)}
+
+    def _arm(self, faults, seed, empty_ok: bool = False) -> tuple:
+        if not faults and not empty_ok:
             return ()
         from hil.faults.injection import FaultArm, FaultPlan
         if self.faults is None:

@@ -132,3 +132,69 @@ def test_plugin_100_runs_on_udp_loopback_without_a_failure(pytester):
     r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-interface", "udp_loopback",
                                       "--hil-channel", f"127.0.0.1:{free_udp_block()}")
     r.assert_outcomes(passed=100)
+
+
+def test_harness_fault_verdict_from_the_campaign_assessment(pytester):
+    """Issue 14 item 4: the plugin returns detected / reported / safe / recovered from the same
+    assessment as `backlash-hil faults` (against a fault-free baseline it runs once)."""
+    pytester.makepyfile(test_verdict="""
+        import pytest
+        from hil.faults.campaign import Fault
+
+        @pytest.fixture
+        def hil_config(hil_config):
+            return hil_config.replace(cmd_timeout=0.05)
+
+        def test_crc_burst_is_handled(hil_harness):
+            res = hil_harness.run("harmonic", cycles=1600, faults=[Fault("corrupt_crc", "PLANT_FEEDBACK",
+                                                                         start=200, stop=230)])
+            v = hil_harness.fault_verdict(res)
+            assert v == {"detected": True, "reported": True, "safe": True, "recovered": True, "handled": True}, \\
+                res.results["assessment"]
+            assert res.results["assessment"]["detected_by"][0] == "board.bad_crc"
+
+        def test_a_fault_only_the_harness_sees_is_not_reported(hil_harness, hil_config):
+            res = hil_harness.run("harmonic", cycles=600, faults=[Fault("corrupt_crc", "BOARD_STATUS",
+                                                                        start=100, stop=300)])
+            v = hil_harness.fault_verdict(res)
+            assert v["detected"] and not v["reported"] and not v["handled"]
+    """)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider")
+    r.assert_outcomes(passed=2)
+
+
+def test_bitrate_option_and_python_can_configuration(pytester, monkeypatch):
+    """--hil-bitrate, and python-can's own configuration (CAN_* environment, --hil-can-config FILE)
+    used as the CLI uses it, for what the --hil-* options leave open."""
+    from hil.wire.transport import free_udp_block
+    pytester.makepyfile(test_cfg="""
+        import os
+
+        def test_config(hil_config, hil_channel):
+            assert hil_config.interface == os.environ["EXPECT_INTERFACE"]
+            assert hil_channel == os.environ["EXPECT_CHANNEL"]
+            assert hil_config.bitrate == int(os.environ["EXPECT_BITRATE"])
+
+        def test_run(hil_harness):
+            res = hil_harness.run("harmonic", cycles=200, record=False)
+            assert res.passed, hil_harness.explain(res)
+    """)
+    ch = f"127.0.0.1:{free_udp_block()}"
+    monkeypatch.setenv("CAN_INTERFACE", "udp_loopback")
+    monkeypatch.setenv("CAN_CHANNEL", ch)
+    monkeypatch.setenv("EXPECT_INTERFACE", "udp_loopback")
+    monkeypatch.setenv("EXPECT_CHANNEL", ch)
+    monkeypatch.setenv("EXPECT_BITRATE", "500000")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-bitrate", "500000")
+    r.assert_outcomes(passed=2)
+    monkeypatch.delenv("CAN_INTERFACE")
+    monkeypatch.delenv("CAN_CHANNEL")
+    ch2 = f"127.0.0.1:{free_udp_block()}"
+    ini = pytester.path / "my-can.ini"
+    ini.write_text(f"[default]\ninterface = udp_loopback\nchannel = {ch2}\nbitrate = 250000\n")
+    monkeypatch.setenv("EXPECT_CHANNEL", ch2)
+    monkeypatch.setenv("EXPECT_BITRATE", "250000")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-can-config", str(ini))
+    r.assert_outcomes(passed=2)
+    bad = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-bitrate", "fast", "-k", "config")
+    bad.stdout.fnmatch_lines(["*--hil-bitrate must be an integer*"])

@@ -31,15 +31,19 @@ class Probe:
 
 
 def _counters(plant, board, host) -> dict:
+    """Every node's error counters by name (a board not run here, e.g. an external one, has none)."""
     out = {}
-    for node, rx in (("plant", plant.rx.stats), ("board", board.rx.stats), ("host", host.rx.stats)):
+    nodes = [("plant", plant), ("host", host)] + ([("board", board)] if hasattr(board, "rx") else [])
+    for node, obj in nodes:
+        rx = obj.rx.stats
         for name in ("bad_dlc", "bad_crc", "stale", "skipped", "unknown_id"):
             out[f"{node}.{name}"] = getattr(rx, name)
     c = plant.counters
     out.update({"plant.missing_cmd": c.missing_cmd, "plant.late_cmd": c.late_cmd,
-                "plant.tx_errors": c.tx_errors, "plant.wd_trips": c.wd_trips,
-                "board.missing_sp": board.missing_sp, "board.late_sp": board.late_sp,
-                "board.tx_errors": board.tx_errors, "board.wd_trips": board.wd_trips})
+                "plant.tx_errors": c.tx_errors, "plant.wd_trips": c.wd_trips})
+    if hasattr(board, "rx"):
+        out.update({"board.missing_sp": board.missing_sp, "board.late_sp": board.late_sp,
+                    "board.tx_errors": board.tx_errors, "board.wd_trips": board.wd_trips})
     return out
 
 
@@ -77,7 +81,7 @@ class ProbeHook:
             probe.w_motor.append(max(abs(s.w_m1), abs(s.w_m2)))
             probe.tau.append(max(abs(s.tau_g1), abs(s.tau_g2)))
             probe.plant_off.append(plant.amp_disabled)
-            probe.board_fault.append(board.state == P.STATE_FAULT)
+            probe.board_fault.append(getattr(board, "state", None) == P.STATE_FAULT)
         self.clock.probe = sample
 
     def stop(self) -> None:
