@@ -303,3 +303,52 @@ def test_two_can_logger_observers_join_a_run_channel_beside_three_nodes(tmp_path
     for f in logs:
         ids = [int(line.split()[2].split("#")[0], 16) for line in f.read_text().splitlines()]
         assert sorted(ids) == [0x100 + i for i in range(50)]
+
+
+def test_a_stranger_flooding_run_control_frames_into_a_udp_run_changes_nothing(tmp_path, monkeypatch):
+    """Issue 13 item 3: one STOP heartbeat reset both nodes mid-run and a PS_Cycle + 20000 re-anchored the
+    host.  Now a process without the run's secret floods both (valid E2E) and the run passes untouched."""
+    import threading
+
+    from hil.bench.runner import Processes, run_bench
+    from hil.params import Params
+    from hil.wire import protocol as P
+    picked, done = [], threading.Event()
+    real = T.new_udp_channel
+
+    def spy(*a, **kw):
+        ch = real(*a, **kw)
+        picked.append(ch)
+        return ch
+    monkeypatch.setattr(T, "new_udp_channel", spy)
+    proto = P.default_protocol()
+    tx = P.Sender(proto, ["HOST_HEARTBEAT", "PLANT_STATUS"])
+    sent = []
+
+    def stranger():
+        while not picked and not done.is_set():
+            time.sleep(0.01)
+        if not picked:
+            return
+        bus = U.LoopbackUdpBus(channel=picked[0], secret="00" * 32)      # not the run's secret
+        try:
+            while not done.is_set():
+                for state in (P.STATE_STOP, P.STATE_RUN):
+                    bus.send(can.Message(arbitration_id=proto.ID_HOST_HB, is_extended_id=False,
+                                         data=tx.pack("HOST_HEARTBEAT", state, 1)))
+                bus.send(can.Message(arbitration_id=proto.ID_STATUS, is_extended_id=False,
+                                     data=tx.pack("PLANT_STATUS", 0, 0, 0, 20000)))
+                sent.append(3)
+                time.sleep(0.002)
+        finally:
+            bus.shutdown()
+    t = threading.Thread(target=stranger, daemon=True)
+    t.start()
+    try:
+        res = run_bench(Params(), Processes(transport="udp"), tmp_path, n_cycles=3000, record=False)
+    finally:
+        done.set()
+        t.join(10)
+    assert sum(sent) > 300
+    assert res.passed, [c for c in res.results["checks"] if not c["ok"]]
+    assert res.results["nodes"]["host"]["accepted"] > 0
