@@ -19,7 +19,6 @@ are read from the DBC's 1-bit signals and value tables (``VAL_``) through the ta
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
 __all__ = ["Field", "PageLayout", "BIT_CONSTANTS", "ENUM_CONSTANTS", "page_layouts", "constants",
@@ -207,7 +206,3 @@ def constants(db) -> dict:
                 raise ValueError(f"DBC: value table of {other} differs from {sig}'s")
         out.update({prefix + name: v for name, v in table.items()})
     return out
-
-
-def struct_of(layout: PageLayout) -> struct.Struct:
-    return struct.Struct(layout.fmt)
