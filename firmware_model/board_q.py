@@ -339,7 +339,7 @@ def crossfade_bias_q31(a: int, env: int, vf: int, r: int, rs: int, delta: int) -
 
     a = |v|, env, vf >= 1, delta >= 0 q31, r <= 2^rs (r_f <= 1, so w <= 2^31 - 1), 1 <= rs <= 62;
     0 <= b <= delta: nothing saturates.  The ratio is realised to 2^-14 relative (docs/compensators.md).
-    C: ``__builtin_clz`` and one UDIV on Cortex-M4 (no library division).
+    C: ``__builtin_clz`` and the hardware UDIV on ARMv7-M, else 17 restoring steps (no library division).
     """
     if not (0 <= a <= 2147483647 and 0 <= env <= 2147483647 and 1 <= vf <= 2147483647 and 0 <= delta <= 2147483647
             and 0 <= r <= (1 << rs)):

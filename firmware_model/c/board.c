@@ -129,13 +129,36 @@ static inline void bcd_fade(board_state_t *st, const board_coeffs_t *k, int32_t 
     t->b2 = -b;
 }
 
-/* crossfade_bias_q31: b = rnd(delta u >> 16), u = ((w - m) >> s << 16) / (w >> s), s = max(0, bitlen(w) - 15),
- * 0 <= m <= w, 1 <= w < 2^31: one 32/32 UDIV (no library division: the Cortex-M build links against nothing). */
+/* floor(n / d) for n < 2^31, 1 <= d < 2^15 and n / d <= 2^16.  The sources use no division operator and the
+ * Cortex-M build links against nothing: the hardware UDIV where the core has one (ARMv7-M, __ARM_FEATURE_IDIV),
+ * else 17 restoring shift-subtract steps (the same floor quotient). */
+static inline uint32_t udiv_u17(uint32_t n, uint32_t d)
+{
+#if defined(__ARM_FEATURE_IDIV) && defined(__thumb2__)
+    uint32_t q;
+    __asm__("udiv %0, %1, %2" : "=r"(q) : "r"(n), "r"(d));
+    return q;
+#else
+    uint32_t r = n >> 17;                                   /* < d (n / d <= 2^16) */
+    uint32_t q = 0u;
+    for (int i = 16; i >= 0; --i) {
+        r = (r << 1) | ((n >> i) & 1u);                     /* < 2 d < 2^16 */
+        if (r >= d) {
+            r -= d;
+            q |= 1u << i;
+        }
+    }
+    return q;
+#endif
+}
+
+/* crossfade_bias_q31: b = rnd(delta u >> 16), u = floor(((w - m) >> s << 16) / (w >> s)), s = max(0, bitlen(w) - 15),
+ * 0 <= m <= w, 1 <= w < 2^31 (so (w - m) >> s <= w >> s < 2^15 and u <= 2^16). */
 static inline int32_t crossfade_bias_q31(int32_t m, int32_t w, int32_t delta)
 {
     const int bl = 32 - __builtin_clz((uint32_t)w);
     const int s = bl > 15 ? bl - 15 : 0;
-    const uint32_t u = (((uint32_t)(w - m) >> s) << 16) / ((uint32_t)w >> s);     /* (w - m) >> s < 2^15 */
+    const uint32_t u = udiv_u17(((uint32_t)(w - m) >> s) << 16, (uint32_t)w >> s);
     return (int32_t)rshift_rnd_q63((int64_t)delta * u, 16);
 }
 
