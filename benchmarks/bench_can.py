@@ -93,6 +93,62 @@ def _rt_figures(res) -> dict:
             "bench_pass": res.passed}
 
 
+def _lockstep(args, params, tmp: Path, out: dict, rt: float) -> None:
+    """(2): lockstep in one process, then (with processes) the bare ping-pongs and the process runs."""
+    res = run_in_process(params, tmp / "lockstep", n_cycles=args.lockstep_cycles)
+    cps = res.results["bus_timing"]["cycles_per_s"]
+    out["lockstep_virtual_cycles_per_s"] = cps
+    out["lockstep_virtual_pass"] = res.passed
+    print(f"(2) bench lockstep, one process, virtual bus, recording on: {cps:,.0f} cycles/s "
+          f"= {100 * cps / rt:.0f} % of (1)  [goals: >= 2000 cycles/s, >= 30 %] "
+          f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
+    if args.skip_processes:
+        return
+    with start_hub() as hub:
+        rtp = pingpong(max(2000, args.pingpong // 10), hub.bus)
+    out["hub_pingpong_rt_per_s"] = rtp
+    print(f"    bare ping-pong through the loopback hub (2 clients, 1 process): {rtp:,.0f} round trips/s",
+          flush=True)
+    ch_u = f"127.0.0.1:{free_udp_block()}"
+    rtu = pingpong(max(2000, args.pingpong // 2), lambda: make_bus(interface="udp_loopback", channel=ch_u))
+    out["udp_pingpong_rt_per_s"] = rtu
+    print(f"    bare ping-pong over udp_loopback (2 buses, 1 process): {rtu:,.0f} round trips/s", flush=True)
+    for tr in ("udp", "hub"):
+        res = run_subprocesses(params, tmp / f"lockstep-proc-{tr}", n_cycles=max(5000, args.lockstep_cycles // 3),
+                               transport=tr)
+        cps_p = res.results["bus_timing"]["cycles_per_s"]
+        out[f"lockstep_processes_{tr}_cycles_per_s"] = cps_p
+        out[f"lockstep_processes_{tr}_pass"] = res.passed
+        print(f"    bench lockstep, separate processes over {TRANSPORT_LABEL[tr]}: {cps_p:,.0f} cycles/s "
+              f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
+
+
+def _realtime(args, params, tmp: Path, out: dict) -> None:
+    """(3): realtime runs in one process and (with processes) over both transports."""
+    n = int(round(args.realtime_s / params.controller.Ts))
+    pr = args.rt_priority
+    runs = [("virtual bus, one process", "realtime_virtual",
+             lambda: run_in_process(params, tmp / "rt-virtual", clock="realtime", n_cycles=n, rt_priority=pr))]
+    if not args.skip_processes:
+        for tr in ("udp", "hub"):
+            runs.append((f"separate processes, {TRANSPORT_LABEL[tr]}", f"realtime_processes_{tr}",
+                         lambda tr=tr: run_subprocesses(params, tmp / f"rt-proc-{tr}", clock="realtime",
+                                                        n_cycles=n, transport=tr, rt_priority=pr)))
+    out["rt_priority"] = pr
+    print(f"    realtime runs with {'SCHED_FIFO priority %d' % pr if pr else 'the default scheduler'}")
+    for label, key, fn in runs:
+        la = loadavg()
+        f = _rt_figures(fn())
+        f["loadavg_before"] = la
+        out[key] = f
+        ta, pj = f["turnaround_us"] or {}, f["period_jitter_us"] or {}
+        print(f"(3) realtime {args.realtime_s:g} s at 1 kHz, {label} (load {la}): "
+              f"deadline misses {f['deadline_miss']} of {f['cycles']} = {100 * (f['miss_rate'] or 0):.3f} % "
+              f"[goal < 0.1 %], turnaround p99 {ta.get('p99', float('nan')):.0f} us "
+              f"(mean {ta.get('mean', float('nan')):.0f}, max {ta.get('max', float('nan')):.0f}) "
+              f"[goal < 500 us], period jitter p99 {pj.get('p99', float('nan')):.0f} us", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pingpong", type=int, default=20000, help="round trips for (1)")
@@ -108,62 +164,13 @@ def main(argv=None) -> int:
     out: dict = {"loadavg_start": loadavg(), "cpus": os.cpu_count()}
     tmp = Path(tempfile.mkdtemp(prefix="bench-can-"))
     print(f"bench_can: {os.cpu_count()} CPUs, load average {out['loadavg_start']}", flush=True)
-
     ch = f"bench-{os.getpid()}"
     rt = pingpong(args.pingpong, lambda: can.Bus(interface="virtual", channel=ch))
     out["virtual_pingpong_rt_per_s"] = rt
     print(f"(1) bare python-can ping-pong, virtual bus, 2 threads: {rt:,.0f} round trips/s", flush=True)
-
-    res = run_in_process(params, tmp / "lockstep", n_cycles=args.lockstep_cycles)
-    cps = res.results["bus_timing"]["cycles_per_s"]
-    out["lockstep_virtual_cycles_per_s"] = cps
-    out["lockstep_virtual_pass"] = res.passed
-    print(f"(2) bench lockstep, one process, virtual bus, recording on: {cps:,.0f} cycles/s "
-          f"= {100 * cps / rt:.0f} % of (1)  [goals: >= 2000 cycles/s, >= 30 %] "
-          f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
-
-    if not args.skip_processes:
-        with start_hub() as hub:
-            rtp = pingpong(max(2000, args.pingpong // 10), hub.bus)
-        out["hub_pingpong_rt_per_s"] = rtp
-        print(f"    bare ping-pong through the loopback hub (2 clients, 1 process): {rtp:,.0f} round trips/s",
-              flush=True)
-        ch_u = f"127.0.0.1:{free_udp_block()}"
-        rtu = pingpong(max(2000, args.pingpong // 2), lambda: make_bus(interface="udp_loopback", channel=ch_u))
-        out["udp_pingpong_rt_per_s"] = rtu
-        print(f"    bare ping-pong over udp_loopback (2 buses, 1 process): {rtu:,.0f} round trips/s", flush=True)
-        for tr in ("udp", "hub"):
-            res = run_subprocesses(params, tmp / f"lockstep-proc-{tr}", n_cycles=max(5000, args.lockstep_cycles // 3),
-                                   transport=tr)
-            cps_p = res.results["bus_timing"]["cycles_per_s"]
-            out[f"lockstep_processes_{tr}_cycles_per_s"] = cps_p
-            out[f"lockstep_processes_{tr}_pass"] = res.passed
-            print(f"    bench lockstep, separate processes over {TRANSPORT_LABEL[tr]}: {cps_p:,.0f} cycles/s "
-                  f"{'(run passed)' if res.passed else '(run FAILED)'}", flush=True)
-
+    _lockstep(args, params, tmp, out, rt)
     if not args.skip_realtime:
-        n = int(round(args.realtime_s / params.controller.Ts))
-        pr = args.rt_priority
-        runs = [("virtual bus, one process", "realtime_virtual",
-                 lambda: run_in_process(params, tmp / "rt-virtual", clock="realtime", n_cycles=n, rt_priority=pr))]
-        if not args.skip_processes:
-            for tr in ("udp", "hub"):
-                runs.append((f"separate processes, {TRANSPORT_LABEL[tr]}", f"realtime_processes_{tr}",
-                             lambda tr=tr: run_subprocesses(params, tmp / f"rt-proc-{tr}", clock="realtime",
-                                                            n_cycles=n, transport=tr, rt_priority=pr)))
-        out["rt_priority"] = pr
-        print(f"    realtime runs with {'SCHED_FIFO priority %d' % pr if pr else 'the default scheduler'}")
-        for label, key, fn in runs:
-            la = loadavg()
-            f = _rt_figures(fn())
-            f["loadavg_before"] = la
-            out[key] = f
-            ta, pj = f["turnaround_us"] or {}, f["period_jitter_us"] or {}
-            print(f"(3) realtime {args.realtime_s:g} s at 1 kHz, {label} (load {la}): "
-                  f"deadline misses {f['deadline_miss']} of {f['cycles']} = {100 * (f['miss_rate'] or 0):.3f} % "
-                  f"[goal < 0.1 %], turnaround p99 {ta.get('p99', float('nan')):.0f} us "
-                  f"(mean {ta.get('mean', float('nan')):.0f}, max {ta.get('max', float('nan')):.0f}) "
-                  f"[goal < 500 us], period jitter p99 {pj.get('p99', float('nan')):.0f} us", flush=True)
+        _realtime(args, params, tmp, out)
     out["loadavg_end"] = loadavg()
     print(f"bench_can: load average at the end {out['loadavg_end']}; run folders under {tmp}")
     if args.json:
