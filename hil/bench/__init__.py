@@ -1,5 +1,8 @@
-"""The HIL bench on a CAN bus: the plant node (:mod:`hil.bench.plant_node`), the board node
-(:mod:`hil.bench.board_node`), the host that drives a run and checks every command against
-the integer shadow and the float reference (:mod:`hil.bench.harness`), and the report
-(:mod:`hil.bench.report`).  It builds on :mod:`hil.wire`.
+"""The HIL bench on a CAN bus: the node base (:mod:`hil.bench.node`) under the plant node
+(:mod:`hil.bench.plant_node`, the time master), the board node (:mod:`hil.bench.board_node`) and
+the host (:mod:`hil.bench.host`, the harness's node that streams the guidance and records); the
+analysis that checks every command against the integer shadow and the float reference and
+gives the verdict (:mod:`hil.bench.analysis`); the one runner for every topology
+(:mod:`hil.bench.runner`, with the short entry points of :mod:`hil.bench.harness`); and the
+report (:mod:`hil.bench.report`).  It builds on :mod:`hil.wire`.
 """

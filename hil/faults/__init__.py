@@ -1,4 +1,5 @@
-"""Faults on the bench: injection wrappers around a bus, the babbling node, the run of one
-fault against the fault-free baseline, its assessment (detected, reported, safe, recovered)
-and the campaign table (:mod:`hil.faults.campaign`).  Criteria: ``docs/faults.md``.
+"""Faults on the bench: injection wrappers around a node's bus and the babbling node
+(:mod:`hil.faults.injection`), the judgement of one run against the fault-free baseline --
+detected, reported, safe, recovered (:mod:`hil.faults.assessment`) -- and the campaign with its
+table (:mod:`hil.faults.campaign`).  Criteria: ``docs/faults.md``.
 """
