@@ -32,7 +32,10 @@ Everything here is pure bytes-in / bytes-out (no I/O); the transports live in
 from __future__ import annotations
 
 import enum
+from binascii import crc_hqx as _crc_hqx
 from dataclasses import dataclass, field
+
+from cobs import cobs as _cobs
 
 # --------------------------------------------------------------------------- CRC-16
 
@@ -43,25 +46,17 @@ CRC16_INIT = 0xFFFF
 CRC16_CHECK = 0x29B1
 
 
-def _crc16_table(poly: int) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC16_TABLE = _crc16_table(CRC16_POLY)
-
-
 def crc16_ccitt_false(data: bytes | bytearray | memoryview, crc: int = CRC16_INIT) -> int:
-    """CRC-16/CCITT-FALSE of ``data`` (table driven, MSB first); ``crc`` continues a running CRC."""
-    t = _CRC16_TABLE
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ t[(crc >> 8) ^ b]
-    return crc
+    """CRC-16/CCITT-FALSE of ``data``; ``crc`` continues a running CRC.
+
+    Library, not hand-written: the standard library's ``binascii.crc_hqx`` is the CRC-CCITT
+    (poly 0x1021, MSB first, no reflection, no xorout) with the start value as argument, so
+    ``crc_hqx(data, 0xFFFF)`` is CRC-16/CCITT-FALSE.  It replaced a table-driven Python loop:
+    0.11 vs 0.88 us over a FEEDBACK frame's 11 bytes (``python benchmarks/bench_link_codec.py``),
+    equal on 12 000 vectors (``tests/serial/test_link_libraries.py``).  The firmware's C link
+    keeps its table (link.c); the two are compared byte for byte by tests/serial/test_clink.py.
+    """
+    return _crc_hqx(data, crc)
 
 
 # --------------------------------------------------------------------------- COBS
@@ -77,50 +72,31 @@ def cobs_encode(data: bytes | bytearray) -> bytes:
     Cheshire & Baker's encoding: a run of 254 non-zero bytes closes a block with
     code 0xFF, and no empty block is added when the data ends right there, so the
     output length is len(data) + max(1, ceil(len(data) / 254)) at most.
+
+    Library, not hand-written: the maintained ``cobs`` package (its C extension), 15x faster
+    than the hand-written loop it replaced (0.07 vs 1.09 us per 13-byte frame, ``python
+    benchmarks/bench_link_codec.py``) and byte-identical to it on 12 500 vectors (empty input,
+    zeros, 253/254/255/508/509-byte runs, random data; ``tests/serial/test_link_libraries.py``,
+    which keeps the hand-written code as the oracle).
     """
-    out = bytearray([0])
-    code_idx = 0
-    code = 1
-    n = len(data)
-    for i, b in enumerate(data):
-        if b == 0:
-            out[code_idx] = code
-            code_idx = len(out)
-            out.append(0)
-            code = 1
-        else:
-            out.append(b)
-            code += 1
-            if code == 0xFF and i + 1 < n:
-                out[code_idx] = code
-                code_idx = len(out)
-                out.append(0)
-                code = 1
-    out[code_idx] = code
-    return bytes(out)
+    return _cobs.encode(data)
 
 
 def cobs_decode(data: bytes | bytearray) -> bytes:
-    """Inverse of :func:`cobs_encode` (``data`` without delimiter); raises :class:`FramingError`."""
-    out = bytearray()
-    i, n = 0, len(data)
-    if n == 0:
+    """Inverse of :func:`cobs_encode` (``data`` without delimiter); raises :class:`FramingError`.
+
+    A strict wrapper of the ``cobs`` package's decoder: the package returns ``b""`` for an
+    empty block, which is not the encoding of anything (``cobs_encode(b"")`` is ``01``), so
+    the wrapper refuses it; every other block is accepted or refused exactly as by the
+    hand-written decoder it replaced (12 500 valid and mutated blocks; 0.08 vs 0.82 us per
+    14-byte block), the package's ``DecodeError`` becoming :class:`FramingError`.
+    """
+    if not data:
         raise FramingError("empty COBS block")
-    while i < n:
-        code = data[i]
-        if code == 0:
-            raise FramingError(f"zero byte inside a COBS block at offset {i}")
-        end = i + code
-        if end > n:
-            raise FramingError(f"COBS code {code} at offset {i} runs past the block end ({n})")
-        chunk = data[i + 1:end]
-        if 0 in chunk:
-            raise FramingError("zero byte inside a COBS block")
-        out += chunk
-        i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+    try:
+        return _cobs.decode(data)
+    except _cobs.DecodeError as e:
+        raise FramingError(f"invalid COBS block: {e}") from None
 
 
 def cobs_max_encoded_len(n: int) -> int:
