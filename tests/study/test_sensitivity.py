@@ -71,3 +71,11 @@ def test_calibrate_reports_each_claim_from_the_model(tmp_path):
     assert [d["residual"] for d in res["claims"].values()] == pytest.approx(list(cal.residuals(y)[0]))
     assert res["found"] == fit.exists() == all(d["met"] for d in res["claims"].values())
     assert (tmp_path / "calibration.json").exists() and Params.load(tmp_path / "best.toml")
+
+
+def test_calibrate_de_evaluates_each_generation_on_the_model(tmp_path):
+    base = Params().replace(guidance={"periods": 1.0, "steady_periods": 0.5})
+    res = cal.run(base, tmp_path, method="de", popsize=1, maxiter=1, bounds={"guidance.omega_rad_s": (0.45, 0.5)},
+                  scheduler="inprocess", progress=False, fit_path=None)
+    assert res["method"] == "de" and res["evaluated"] >= 2 * len(sens.UNKNOWNS)
+    assert 0 <= res["claims_met"] <= len(cal.CLAIMS)
