@@ -32,16 +32,18 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     params = Params.load(args.params) if args.params else Params()
+    kernel = "vec"
+    if args.reading:
+        from hil.study import readings
+        kernel = readings.kernel(args.reading)
+    if args.scheduler and args.scheduler != "local" and not args.scheduler.startswith(("tcp://", "tls://")):
+        raise ValueError(f"--scheduler must be local or look like tcp://HOST:8786, got {args.scheduler!r}")
     bar = tqdm(total=1, unit="scenario", file=sys.stderr, desc="paper study")
 
     def progress(done: int, total: int) -> None:
         bar.total = total
         bar.n = done
         bar.refresh()
-    kernel = "vec"
-    if args.reading:
-        from hil.study import readings
-        kernel = readings.kernel(args.reading)
     try:
         if args.scheduler:
             from hil.study.dask_runner import Cluster

@@ -98,7 +98,7 @@ class Cluster:
             self.client = Client(self.cluster)
         else:
             if not str(self.scheduler).startswith(("tcp://", "tls://", "inproc://")):
-                raise ValueError(f"--scheduler must look like tcp://HOST:8786, got {self.scheduler!r}")
+                raise ValueError(f"--scheduler must be local, inprocess or tcp://HOST:8786, got {self.scheduler!r}")
             self.client = Client(self.scheduler, timeout="20s")
         return self.client
 
