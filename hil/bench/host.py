@@ -32,6 +32,14 @@ __all__ = ["BenchError", "Host", "HostRecord"]
 FAULT_AMP_OFF = 0x40
 
 
+def _stamp(msg) -> float:
+    """The frame's bus time stamp, or the receive time where the bus gave none usable (NaN, inf, huge)."""
+    t = msg.timestamp
+    if isinstance(t, (int, float)) and math.isfinite(t) and 0.0 <= t < 2.0 ** 32:
+        return t
+    return time.time()
+
+
 class BenchError(RuntimeError):
     """The run could not be carried out (no nodes on the bus, the bus stalled, ...)."""
 
@@ -268,7 +276,8 @@ class Host(Node):
 
     def _on_feedback(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
         self._k_fb = k_fb = self._fb_cycle(nib)
-        rec.fb[k_fb] = (vals[0], msg.timestamp)
+        ts = _stamp(msg)
+        rec.fb[k_fb] = (vals[0], ts)
         since = self._since
         since.append(k_fb)
         if len(since) > 512:      # no PS_Cycle for long (status frames lost): keep the recent past
@@ -277,7 +286,7 @@ class Host(Node):
             # the plant runs on without us: never stream a setpoint for a cycle it has probably
             # passed (a tag 9..15 cycles behind the board would alias to 'ahead'); the board holds
             # the last one instead and says so in its command, which the shadow follows
-            k_est = k_fb + int((time.time() - msg.timestamp) / self.params.controller.Ts)
+            k_est = k_fb + int(max(0.0, time.time() - ts) / self.params.controller.Ts)
             if self._sp_next <= k_est:
                 rec.sp_skipped += k_est + 1 - self._sp_next
                 self._sp_next = k_est + 1
@@ -298,7 +307,7 @@ class Host(Node):
             k_tag = k_fb + 1 - ((k_fb + 1 - nib) & 0xF)
             if k_tag > last:
                 k = k_tag
-        rec.cmd.append((k, vals[0], vals[1], vals[2], msg.timestamp))
+        rec.cmd.append((k, vals[0], vals[1], vals[2], _stamp(msg)))
         self._last_cmd_k = k
         return k >= self.n - 1 and k_fb >= self.n - 1
 

@@ -16,6 +16,7 @@ from hil.bench.plant_node import PlantNode
 from hil.bench.runner import Attached, NodeThread, Processes, Threads, run_bench
 from hil.params import Params
 from hil.wire import protocol as P
+from hil.wire.recorder import read_log
 
 PROTO = P.default_protocol()
 
@@ -192,3 +193,32 @@ def test_a_cycle_number_far_ahead_without_a_silence_does_not_re_anchor(tmp_path)
     assert r["cycle_reanchors"] == [] and len(r["cycle_reanchors_refused"]) == 1
     assert r["cycle_reanchors_refused"][0][1] == 20000            # the cycles the spoof claimed lost
     assert res.passed, r["checks"]
+
+
+class NanStamps:
+    """Wraps the host's bus: every frame it receives has a NaN time stamp (a hostile or broken bus)."""
+
+    def __init__(self, bus):
+        self.bus = bus
+
+    def send(self, msg, timeout=None):
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        m = self.bus.recv(timeout)
+        if m is not None:
+            m.timestamp = float("nan")
+        return m
+
+    def shutdown(self):
+        self.bus.shutdown()
+
+
+def test_nan_time_stamps_do_not_crash_a_realtime_run(tmp_path):
+    """Issue 13 item 4: a NaN stamp crashed the harness (the recorder, and in realtime the setpoint
+    stream's cycle estimate)."""
+    res = run_bench(Params(), Threads(bus_wrapper=lambda b, role: NanStamps(b) if role == "host" else b),
+                    tmp_path, clock="realtime", n_cycles=300, max_miss_rate=1.0)
+    assert res.results["shadow"]["integer_exact_mismatches"] == 0
+    assert json.loads((tmp_path / "report.json").read_text())["n_cycles"] == 300
+    assert len(read_log(tmp_path / "bus.blf")) > 600
