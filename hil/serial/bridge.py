@@ -382,11 +382,14 @@ class SerialBus(can.BusABC):
             return
         self.send_raw(e.mtype, bytes(msg.data))
 
-    def send_raw(self, mtype: int, payload: bytes) -> int | None:
-        """Frame and write one payload; returns the frame's seq, or None if it was dropped."""
+    def send_raw(self, mtype: int, payload: bytes, on_seq=None) -> int | None:
+        """Frame and write one payload; returns the frame's seq, or None if it was dropped.
+        ``on_seq(seq)`` is called with the frame's seq before the write (the peer may answer first)."""
         with self._lock:
             seq = self.encoder.seq
             wire = self.encoder.encode(mtype, payload)
+            if on_seq is not None:
+                on_seq(seq)
         return seq if self._write(wire) else None
 
     def _write(self, wire: bytes) -> bool:
@@ -541,9 +544,16 @@ class Bridge:
     FEEDBACK k down plus forwarding COMMAND k up.
     ``silence_s``: the board counts as silent after this long without a frame
     while feedback flows (logged, counted in ``board_silences``).
+
+    ``journal=True`` (PIL runs) records which FEEDBACK each COMMAND answers, exactly: the
+    board's link ``ack`` is the seq of the frame it was handling when it answered, and the
+    bridge knows which FEEDBACK (n-th forwarded, counted from 0) it sent under that seq.
+    :attr:`journal` gets one ``(n or None, CMD_Tag)`` per COMMAND relayed up, in order
+    (None: the ack names no FEEDBACK, e.g. a command released by a late SETPOINT).  Unlike
+    the 4-bit cycle tag it does not alias when the board falls more than 16 periods behind.
     """
 
-    def __init__(self, can_bus, link: SerialBus, silence_s: float = 0.05):
+    def __init__(self, can_bus, link: SerialBus, silence_s: float = 0.05, journal: bool = False):
         if link.role != ROLE_HOST:
             raise ValueError("the bridge needs the host side of the serial link (role='host')")
         self.can_bus = can_bus
@@ -560,6 +570,11 @@ class Bridge:
         self._last_down_fb = 0.0
         self._cmd_id = link.link.by_type[sl.MessageType.COMMAND].frame_id
         self._fb_id = link.link.by_type[sl.MessageType.FEEDBACK].frame_id
+        self.journal: list[tuple[int | None, int]] | None = [] if journal else None
+        self._n_fb = 0                                   # FEEDBACK frames forwarded so far
+        self._fb_of_frame: dict[int, int] = {}           # unwrapped link seq -> n of the FEEDBACK sent under it
+        self._sent_abs = -1                              # unwrapped seq of the last frame sent down
+        self._ack_abs: int | None = None                 # unwrapped ack of the last COMMAND
         link.on_hello = self._on_hello
         link.on_frame = self._on_frame
 
@@ -582,6 +597,11 @@ class Bridge:
             t0 = self._fb_sent.pop(frame.payload[1] >> 4, None)     # CMD_Tag echoes FB_Tag (DBC)
             if t0 is not None:
                 self.stats.latency_board.add(t - t0)
+            if self.journal is not None:
+                tag = frame.payload[1] >> 4
+                n = self._journal_ack(frame.ack)
+                # a command for another cycle than the frame handled (lockstep: a pending step released)
+                self.journal.append((n if n is not None and n & 0xF == tag else None, tag))
 
     # ------------------------------------------------------------------ relays
     def _down_loop(self) -> None:
@@ -613,7 +633,8 @@ class Bridge:
                         self._fb_sent.pop(next(iter(self._fb_sent)), None)
                     except (RuntimeError, StopIteration):      # the up thread popped meanwhile
                         pass
-            seq = self.link.send_raw(e.mtype, data)
+            seq = self.link.send_raw(e.mtype, data, None if self.journal is None else
+                                     (self._journal_fb if is_fb else self._journal_other))
             t1 = time.perf_counter()
             if seq is None:
                 continue
@@ -623,6 +644,30 @@ class Bridge:
                 self._cycle_part(data[1] >> 4, t1 - now, 0)
                 self._last_down_fb = t1
                 self._check_silence(t1)
+
+    def _journal_sent(self, seq: int) -> int:
+        self._sent_abs += (seq - self._sent_abs) & 0xFF or 256
+        return self._sent_abs
+
+    def _journal_fb(self, seq: int) -> None:
+        self._fb_of_frame[self._journal_sent(seq)] = self._n_fb
+        self._n_fb += 1
+
+    def _journal_other(self, seq: int) -> None:
+        self._journal_sent(seq)
+
+    def _journal_ack(self, ack: int) -> int | None:
+        """The FEEDBACK (n) a command's ack names.  The board handles frames in order, so acks
+        never go back: unwrapped against the last one (the first against the newest frame sent),
+        the 8-bit seq does not alias however far the board falls behind.  The first is taken as the
+        encoder's own count (its seq starts at 0 when the link opens): the board's first answer comes
+        within 256 frames of that."""
+        last = self._ack_abs
+        a = ack if last is None else last + ((ack - last) & 0xFF)
+        self._ack_abs = a
+        for old in [f for f in self._fb_of_frame if f < a]:     # answered or passed: never named again
+            del self._fb_of_frame[old]
+        return self._fb_of_frame.get(a)
 
     def _check_silence(self, now: float) -> None:
         st = self.stats

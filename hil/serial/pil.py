@@ -86,7 +86,7 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     try:
         qemu.wait_listening()
         link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False)
-        bridge = Bridge(buses[2], link, silence_s=silence_s)
+        bridge = Bridge(buses[2], link, silence_s=silence_s, journal=True)
         on_hello = link.on_hello
 
         def _hello(f):
@@ -145,6 +145,14 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     if errors:
         raise errors[0]
     res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
+    cmd, attribution = attribute_commands(rec, bridge.journal)
+    if cmd is not None and attribution["differs"]:
+        import copy
+        harness_view = res["shadow"]["integer_exact_mismatches"]
+        rec = copy.copy(rec)
+        rec.cmd = cmd
+        res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
+        attribution["mismatches_with_tag_unwrap"] = harness_view
     bre = bridge.report()
     diag = fw.decode_diag(link.diag_pages)
     lk = bre["link"]
@@ -158,7 +166,7 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
         "bytes_per_cycle": {"down": lk["tx_bytes"] / n_done, "up": lk["rx_bytes"] / n_done},
         "firmware": target_figures(diag, icount), "diag_raw": diag,
     }
-    res["pil"] = {"target": target, "bridge": {k: v for k, v in bre.items() if k != "link"}, "link_host": lk}
+    res["pil"] = {"attribution": attribution, "target": target, "bridge": {k: v for k, v in bre.items() if k != "link"}, "link_host": lk}
     if lost:
         res["pass"] = False
         res["checks"].append({"name": "board alive (QEMU)", "ok": False, "detail": lost[0]})
@@ -169,7 +177,40 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
         if "summary" in files:                  # the figures only a target gives, after the bench's summary
             with open(files["summary"], "a") as fh:
                 fh.write("\n" + format_target(target) + "\n")
+    target["attribution"] = attribution
     return PilResult(BenchResult(res, rec, {k: str(v) for k, v in files.items()}), bre, target)
+
+
+def attribute_commands(rec, journal) -> tuple[list | None, dict]:
+    """The harness's commands with the cycle the bridge's journal (:class:`Bridge` ``journal=True``)
+    gives each: the FEEDBACK the firmware was handling when it answered (link ``ack``).
+
+    The harness unwraps a command's 4-bit tag to the latest cycle <= its newest feedback + 1 with
+    that tag; a board more than 15 periods behind (realtime on a slow emulator) answers an older
+    cycle with the same tag, and the shadow would replay the wrong inputs, reporting mismatches
+    whose true cause is misses.  Returns ``(cmd, info)``: ``cmd`` = ``rec.cmd`` with each k
+    replaced by the journal's (None if the journal does not line up with the commands: then
+    nothing is replaced, ``info["reason"]`` says why); ``info["differs"]``: commands whose cycle
+    the tag unwrap got wrong; ``info["unattributed"]``: commands whose ack names no FEEDBACK
+    (lockstep: released by a late SETPOINT or the sync timeout), left at the harness's k.
+    """
+    info = {"commands": len(rec.cmd), "journal": len(journal or ()), "differs": 0, "unattributed": 0,
+            "used": False, "reason": None}
+    if journal is None or len(journal) < len(rec.cmd):
+        info["reason"] = "the bridge relayed fewer commands than the harness recorded"
+        return None, info
+    out = []
+    for i, ((k, *rest), (n, tag)) in enumerate(zip(rec.cmd, journal)):
+        if (k & 0xF) != tag or (n is not None and (n & 0xF) != tag):
+            info["reason"] = f"command {i}: tags disagree (harness cycle {k}, journal cycle {n}, CMD_Tag {tag})"
+            return None, info
+        if n is None:
+            info["unattributed"] += 1
+            n = k
+        info["differs"] += n != k
+        out.append((n, *rest))
+    info["used"] = True
+    return out, info
 
 
 def format_target(t: dict) -> str:
@@ -189,6 +230,13 @@ def format_target(t: dict) -> str:
                      f"{lk.get('frames_lost')} lost by seq, {lk.get('uart_overruns')} UART overruns")
     else:
         lines.append("pil: no DIAG frames received from the firmware")
+    at = t.get("attribution") or {}
+    if at.get("differs"):
+        lines.append(f"pil: {at['differs']} of {at['commands']} commands answered a feedback 16+ periods older than "
+                     f"their 4-bit tag suggests (the board fell behind: misses); judged on the cycle the bridge's "
+                     f"journal gives (tag unwrap alone: {at.get('mismatches_with_tag_unwrap')} mismatches)")
+    elif at.get("reason"):
+        lines.append(f"pil: commands attributed by their tags only ({at['reason']})")
     if t.get("board_lost"):
         lines.append(f"pil: BOARD LOST: {t['board_lost']}")
     return "\n".join(lines)

@@ -63,6 +63,8 @@ def test_pil_run_is_bit_exact(tmp_path, comp):
     checks = {c["name"]: c for c in r.bench.results["checks"]}
     assert r.passed, [c for c in checks.values() if not c["ok"]]
     assert r.bench.results["shadow"]["integer_exact_mismatches"] == 0
+    at = r.target["attribution"]                # the bridge's journal agrees with the harness's tags
+    assert at["used"] and at["differs"] == 0 and at["commands"] >= 2000, at
     fwf = r.target["firmware"]
     # the plant may send one feedback more than the host judges (its STOP crosses it)
     assert 2000 <= fwf["step"]["measured"] == fwf["node"]["node_steps"] <= 2001
@@ -285,3 +287,47 @@ def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp
             ack = next((f for f in dec.feed(s.recv(4096)) if f.type == 0x73), None)
         assert ack is not None and ack.payload[:4] == (-101).to_bytes(4, "little", signed=True)
         s.close()
+
+
+@arm
+@qemu
+def test_a_watchdog_trip_in_lockstep_is_replayed_exactly_and_blamed_on_the_lost_feedback():
+    """Nine feedback frames dropped where they enter the bridge (its CAN side): the firmware's
+    watchdog trips, answers with CMD_FLAG_WATCHDOG zero commands, resumes from the frozen state.
+    The shadow replays it with 0 mismatches; the verdict fails for the missing cycles only (the
+    dropped frames), and the firmware does what the Python BoardNode does on the same fault."""
+    from hil.faults.campaign import Fault, run_fault
+    from hil.serial.pil import QemuBoardNode
+    p = _params("cross")
+    fault = [Fault("drop", "PLANT_FEEDBACK", start=500, stop=508)]
+    runs = {"python": run_fault(p, fault, n_cycles=1000),
+            "firmware": run_fault(p, fault, n_cycles=1000, board_factory=QemuBoardNode)}
+    for who, r in runs.items():
+        sh, a = r.results["shadow"], r.assessment
+        assert sh["integer_exact_mismatches"] == 0 and sh["float_violations"] == 0, (who, sh["first_mismatch"])
+        no_fb = set(range(1000)) - set(r.record.fb)
+        no_cmd = set(range(1000)) - {c[0] for c in r.record.cmd}
+        assert a["injected"] >= 8 and no_cmd == no_fb and len(no_fb) >= 8, (who, sorted(no_fb), sorted(no_cmd))
+        assert sh["missing_commands"] == len(no_fb)
+        failing = {c["name"] for c in r.results["checks"] if c["ok"] is False}
+        assert failing == {"every cycle answered", "no bad frames on the bus"}, (who, failing)
+        assert [e for e, _ in a["board_watchdog"]][:2] == ["trip", "recover"], (who, a["board_watchdog"])
+    zero = {who: r.results["shadow"]["watchdog_zero"] for who, r in runs.items()}
+    assert zero["firmware"] == zero["python"] == p.watchdog.board_recover - 1, zero
+
+
+@arm
+@qemu
+def test_realtime_pil_judges_every_command_on_the_feedback_it_answered(tmp_path):
+    """--clock realtime on this emulator: the firmware falls behind the 1 kHz plant (misses), its
+    watchdog trips on the wall clock, commands come 16+ periods late (the 4-bit tag aliases).
+    Judged on the cycle the bridge's journal gives each command, the firmware equals the integer
+    model on every command, watchdog zero commands included: a failing verdict is the misses'."""
+    from hil.serial.pil import run_pil
+    r = run_pil(_params("cross"), tmp_path, clock="realtime", n_cycles=2000, record=False, report=False)
+    at, sh = r.target["attribution"], r.bench.results["shadow"]
+    assert at["used"], at
+    assert sh["checked"] > 500 and sh["integer_exact_mismatches"] == 0, (sh["first_mismatch"], at)
+    assert sh["float_violations"] == 0
+    failing = {c["name"] for c in r.bench.results["checks"] if c["ok"] is False}
+    assert failing <= {"deadline-miss rate"}, failing

@@ -1,0 +1,82 @@
+"""The bridge's journal: which FEEDBACK each COMMAND answers, from the board's link ack.
+
+The 4-bit cycle tag aliases when the board falls 16 periods behind, and the 8-bit link seq when it
+falls 256 frames behind; the journal unwraps the acks (they never go back: the board handles
+frames in order) and must name the right feedback at any lag.  :func:`hil.serial.pil.attribute_commands`
+then puts that cycle on the harness's commands, or refuses when journal and commands disagree.
+"""
+from __future__ import annotations
+
+import can
+
+from hil.serial import link as sl
+from hil.serial.bridge import Bridge, SerialBus
+from hil.serial.pil import attribute_commands
+
+
+def _bridge():
+    bus = can.Bus(interface="virtual", channel="journal-test")
+    host = SerialBus("loop://", role="host")
+    return Bridge(bus, host, journal=True), bus, host
+
+
+def _cmd_frame(ack: int, tag: int) -> sl.Frame:
+    return sl.Frame(int(sl.MessageType.COMMAND), 0, ack, bytes((0, tag << 4, 0, 0, 0, 0, 0)))
+
+
+def test_the_journal_names_the_answered_feedback_at_any_lag():
+    """Per cycle three frames down (SETPOINT, FEEDBACK, MOTOR); the board answers FEEDBACK n with
+    its ack = that frame's seq, lagging 0, 20 (tags alias) and 150 cycles (450 frames: seqs alias)."""
+    for lag in (0, 20, 150):
+        br, bus, host = _bridge()
+        try:
+            seq, fb_seq = 1, []               # seq 0 was the HELLO of the link's open
+            for n in range(400):
+                for mtype in (sl.MessageType.SETPOINT, sl.MessageType.FEEDBACK, sl.MessageType.MOTOR):
+                    if mtype == sl.MessageType.FEEDBACK:
+                        br._journal_fb(seq)
+                        fb_seq.append(seq)
+                    else:
+                        br._journal_other(seq)
+                    seq = (seq + 1) & 0xFF
+                k = n - lag
+                if k >= 0:
+                    br._on_frame(_cmd_frame(fb_seq[k], k & 0xF), 0.0)
+            assert br.journal == [(k, k & 0xF) for k in range(400 - lag)], lag
+            assert len(br._fb_of_frame) <= 3 * lag + 3            # answered feedbacks are forgotten
+        finally:
+            host.shutdown()
+            bus.shutdown()
+
+
+def test_an_ack_that_names_no_feedback_or_another_cycle_is_journaled_as_none():
+    br, bus, host = _bridge()
+    try:
+        br._journal_fb(1)                    # FEEDBACK of cycle 0
+        br._journal_other(2)                 # a SETPOINT that releases the pending step (lockstep)
+        br._on_frame(_cmd_frame(2, 0), 0.0)
+        br._journal_fb(3)                    # FEEDBACK of cycle 1 releases pending cycle 0 ... then answers 1
+        br._on_frame(_cmd_frame(3, 0), 0.0)
+        br._on_frame(_cmd_frame(3, 1), 0.0)
+        assert br.journal == [(None, 0), (None, 0), (1, 1)]
+    finally:
+        host.shutdown()
+        bus.shutdown()
+
+
+class _Rec:
+    def __init__(self, ks):
+        self.cmd = [(k, 1, 2, 0, 0.0) for k in ks]
+
+
+def test_attribution_replaces_aliased_cycles_and_refuses_a_journal_that_does_not_line_up():
+    rec = _Rec([0, 1, 18, 19])                         # the harness unwrapped 2, 3 to 18, 19 (a 16-cycle lag)
+    cmd, info = attribute_commands(rec, [(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)])
+    assert [c[0] for c in cmd] == [0, 1, 2, 3] and info["differs"] == 2 and info["used"]
+    cmd, info = attribute_commands(rec, [(0, 0), (1, 1), (None, 2), (3, 3)])
+    assert [c[0] for c in cmd] == [0, 1, 18, 3] and info["unattributed"] == 1
+    cmd, info = attribute_commands(rec, [(0, 0), (1, 1), (5, 2), (3, 3)])
+    assert cmd is None and "tags disagree" in info["reason"]
+    cmd, info = attribute_commands(rec, [(0, 0)])
+    assert cmd is None and "fewer" in info["reason"]
+    assert attribute_commands(rec, None)[0] is None
