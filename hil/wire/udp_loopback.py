@@ -2,7 +2,7 @@
 
 Channel ``"HOST:PORT[+SLOTS]"`` (``"127.0.0.1:47100+6"``, ``"[::1]:47100"``): each bus binds the
 first free port of PORT..PORT+SLOTS-1 and sends every frame to all the other ports of the block,
-one datagram each (ports nobody holds drop it).  SLOTS (default 4, 2..64) is the peer count:
+one datagram each (first to the ports it has heard from; ports nobody holds drop it).  SLOTS (default 4, 2..64) is the peer count:
 the bench's three nodes plus observers such as ``python -m can.logger``.  Frames of one sender
 stay in order; nothing leaves the loopback interface.
 
@@ -116,6 +116,7 @@ class LoopbackUdpBus(can.BusABC):
         self.port = self._sock.getsockname()[1]
         self._block = range(base, base + slots)
         self._peers = [(host, q) for q in self._block if q != self.port]
+        self._heard: set[int] = set()        # ports a valid datagram came from: they are sent to first
         self._own = collections.deque() if receive_own_messages else None
         self._fd = bool(fd)
         self.rx_stats = {"received": 0, "foreign": 0, "bad_size": 0, "bad_timestamp": 0, "fd_dropped": 0,
@@ -209,6 +210,9 @@ class LoopbackUdpBus(can.BusABC):
             st["bad_size"] += 1
             return None
         st["received"] += 1
+        if src[1] not in self._heard:
+            self._heard.add(src[1])
+            self._peers.sort(key=lambda peer: peer[1] not in self._heard)    # stable: block order otherwise
         return can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & 1),
                            is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4), is_fd=bool(flags & 8),
                            bitrate_switch=bool(flags & 16), error_state_indicator=bool(flags & 32),
@@ -267,13 +271,14 @@ def free_udp_block(slots: int = 4, lo: int = 40000, hi: int = 60000) -> int:
     raise RuntimeError("no free block of UDP ports on 127.0.0.1")
 
 
-def new_udp_channel(slots: int = 6, *, authenticated: bool = True, secret_file=None) -> str:
+def new_udp_channel(slots: int = 5, *, authenticated: bool = True, secret_file=None) -> str:
     """A channel ``"127.0.0.1:BASE+SLOTS"`` on a free block, with a fresh secret for it.
 
     The secret (32 random bytes) goes into this process's environment as
     ``BACKLASH_HIL_UDP_SECRET_<BASE>``: every bus this process or its children open on the
     block authenticates with it, and a process that was not handed it cannot inject.  The
-    default 6 slots leave room for three observers besides the plant, board and host.
+    default 5 slots leave room for two observers besides the plant, board and host (every
+    slot costs each sender one datagram per frame).
     ``secret_file``: also write the secret there (mode 0600), for observers the user starts
     (``--bus-kwargs secret_file=PATH``).
     """
