@@ -2,6 +2,7 @@
 
     /work/venv/bin/python benchmarks/bench_codec.py            # 200k frames per figure
     /work/venv/bin/python benchmarks/bench_codec.py -n 50000
+    /work/venv/bin/python benchmarks/bench_codec.py --against aa169ac~1   # beside a former codec (git rev)
 
 Prints us per call for the frames of one control cycle (BOARD_COMMAND, PLANT_FEEDBACK) and a
 multiplexed one (PLANT_STATUS page 2), the best of 5 repeats, and the cantools encode of the same
@@ -46,7 +47,11 @@ def best_us(fn, n: int, repeat: int = 5) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-n", type=int, default=200_000, help="calls per repeat (default 200000)")
+    ap.add_argument("--against", metavar="REV", help="also time hil/wire/protocol.py + backlash.dbc of this git "
+                                                     "revision, side by side (codec table only)")
     args = ap.parse_args(argv)
+    if args.against:
+        return against(args.against, args.n)
     proto = P.default_protocol()
     print(f"{'frame':<16} {'pack/us':>8} {'unpack/us':>9} {'feed/us':>8} {'cantools/us':>11}")
     for name, nib, vals in CASES:
@@ -74,6 +79,47 @@ def main(argv=None) -> int:
         print(f"{name:<16} {best_us(pack, args.n):>8.3f} {best_us(unpack, args.n):>9.3f} "
               f"{best_us(feed, args.n):>8.3f} {best_us(ref, max(1, args.n // 100), 2):>11.1f}")
     bench_udp()
+    return 0
+
+
+def _codec_times(mod, n: int) -> dict:
+    proto = mod.default_protocol()
+    out = {}
+    for name, nib, vals in CASES:
+        data = proto.pack(name, 0, nib, vals)
+        rx = mod.Receiver(proto, [name])
+        msgs = [can.Message(arbitration_id=proto.spec(name).frame_id, is_extended_id=False,
+                            data=proto.pack(name, c, nib, vals)) for c in range(16)]
+        out[name] = (best_us(lambda k: [proto.pack(name, i & 15, nib, vals) for i in range(k)], n, 3),
+                     best_us(lambda k: [proto.unpack(name, data) for _ in range(k)], n, 3),
+                     best_us(lambda k: [rx.feed(msgs[i & 15]) for i in range(k)], n, 3))
+    return out
+
+
+def against(rev: str, n: int) -> int:
+    """The codec table for this tree and for ``rev`` (its protocol.py and DBC, imported from a temp dir)."""
+    import importlib.util
+    import subprocess
+    import tempfile
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp())
+    for f in ("protocol.py", "backlash.dbc"):
+        text = subprocess.run(["git", "show", f"{rev}:hil/wire/{f}"], cwd=root, capture_output=True, text=True,
+                              check=True).stdout
+        (tmp / f).write_text(text)
+    spec = importlib.util.spec_from_file_location("protocol_at_rev", tmp / "protocol.py")
+    old = importlib.util.module_from_spec(spec)
+    sys.modules["protocol_at_rev"] = old
+    spec.loader.exec_module(old)
+    a, b = {}, {}
+    for _ in range(3):                     # interleaved, best of each: the load of a shared machine drifts
+        for mod, acc in ((old, a), (P, b)):
+            for name, times in _codec_times(mod, n).items():
+                acc[name] = tuple(min(x, y) for x, y in zip(acc.get(name, times), times))
+    print(f"us per call, {rev} / this tree (best of 3 x 3 x {n}, interleaved)")
+    for name in a:
+        print(f"{name:<16} " + "  ".join(f"{k} {x:.3f} / {y:.3f}" for k, x, y in zip(("pack", "unpack", "feed"),
+                                                                                   a[name], b[name])))
     return 0
 
 
