@@ -79,3 +79,20 @@ def test_calibrate_de_evaluates_each_generation_on_the_model(tmp_path):
                   scheduler="inprocess", progress=False, fit_path=None)
     assert res["method"] == "de" and res["evaluated"] >= 2 * len(sens.UNKNOWNS)
     assert 0 <= res["claims_met"] <= len(cal.CLAIMS)
+
+
+@pytest.mark.parametrize("method,n", [("morris", 6), ("sobol", 64)])
+def test_indices_rank_the_input_that_drives_the_output(tmp_path, method, n):
+    """A known model (every output = the first unknown, scaled): SALib's indices must single it out."""
+    prob = sens.problem(sens.check_bounds())
+    X = sens.draw_samples(prob, method, n, 4, 1)
+    lo, hi = prob["bounds"][0]
+    Y = np.repeat(((X[:, 0] - lo) / (hi - lo))[:, None], len(sens.OUTPUTS), axis=1)
+    ind = sens.analyze(prob, method, X, Y, 4, 1)
+    key = "mu_star" if method == "morris" else "ST"
+    for o in sens.OUTPUTS:
+        v = ind[o][key]
+        assert max(v, key=v.get) == prob["names"][0]
+        assert all(abs(v[k]) < 0.2 for k in prob["names"][1:])
+    sens.figure(tmp_path / "s.png", method, ind)
+    assert (tmp_path / "s.png").stat().st_size > 10_000
