@@ -29,7 +29,7 @@ from hil.wire.recorder import Recorder
 __all__ = ["BenchError", "Host", "HostRecord"]
 
 #: PS_Faults bit 6: the plant's amplifiers are off (its command watchdog)
-FAULT_AMP_OFF = 0x40
+FAULT_AMP_OFF = P.FAULT_AMP_OFF
 
 
 def _stamp(msg) -> float:
