@@ -256,3 +256,13 @@ def test_the_status_clamp_is_the_dbc_range():
     assert proto.unpack("PLANT_STATUS", data)[2][:2] == (100, 50)           # 2.5 A clipped to 1.00 A
     faults = proto.unpack("PLANT_STATUS", node._status(2, (S, 0, 0)))[2][2]
     assert faults & P.FAULT_CLIPPED
+
+
+def test_no_module_writes_a_flag_mask_or_state_value_by_hand():
+    """The masks and enumeration values have one home, the DBC: no ``FAULT_X = 0x40`` anywhere in hil/."""
+    from pathlib import Path
+    root = Path(P.__file__).resolve().parents[1]
+    pat = re.compile(r"^\s*(CMD_FLAG_\w+|FAULT_\w+|STATE_\w+|CLOCK_\w+)\s*=\s*(0x[0-9a-fA-F]+|\d+)\b", re.M)
+    hits = [f"{f.relative_to(root.parent)}: {m.group(0).strip()}" for f in root.rglob("*.py")
+            for m in pat.finditer(f.read_text())]
+    assert hits == []
