@@ -172,21 +172,21 @@ def _batch_kernel_vec(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
                 M[m.R_W1 * L + b] = w1
                 M[m.R_W2 * L + b] = w2
             m.outputs_lanes(M)
-            for b in range(nb):
-                r = out[g0 + b, k]
-                r[0] = phi                     # columns in the order of SIGNALS
-                r[1] = M[(m.R_X + m.X_THL) * L + b]
-                r[2] = M[(m.R_X + m.X_WL) * L + b]
-                r[3] = M[(m.R_X + m.X_W1) * L + b]
-                r[4] = M[(m.R_X + m.X_W2) * L + b]
-                r[5] = M[(m.R_X + m.X_I1) * L + b]
-                r[6] = M[(m.R_X + m.X_I2) * L + b]
-                r[7] = M[(m.R_O + 2) * L + b]
-                r[8] = M[(m.R_O + 3) * L + b]
-                r[9] = M[m.R_O * L + b]
-                r[10] = M[(m.R_O + 1) * L + b]
-                r[11] = M[m.R_W1 * L + b]
-                r[12] = M[m.R_W2 * L + b]
+            for b in range(nb):              # columns in the order of SIGNALS (no view per row: cheaper)
+                j = g0 + b
+                out[j, k, 0] = phi
+                out[j, k, 1] = M[(m.R_X + m.X_THL) * L + b]
+                out[j, k, 2] = M[(m.R_X + m.X_WL) * L + b]
+                out[j, k, 3] = M[(m.R_X + m.X_W1) * L + b]
+                out[j, k, 4] = M[(m.R_X + m.X_W2) * L + b]
+                out[j, k, 5] = M[(m.R_X + m.X_I1) * L + b]
+                out[j, k, 6] = M[(m.R_X + m.X_I2) * L + b]
+                out[j, k, 7] = M[(m.R_O + 2) * L + b]
+                out[j, k, 8] = M[(m.R_O + 3) * L + b]
+                out[j, k, 9] = M[m.R_O * L + b]
+                out[j, k, 10] = M[(m.R_O + 1) * L + b]
+                out[j, k, 11] = M[m.R_W1 * L + b]
+                out[j, k, 12] = M[m.R_W2 * L + b]
             m.advance_lanes(M, Ts, nsub)
         for b in range(nb):
             for j in range(m.N_STATE):
