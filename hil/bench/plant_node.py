@@ -125,6 +125,7 @@ class PlantNode(Node):
         self._stop_run = False
         self._start_run = autostart
         self._diag_page = 0
+        self._div_pm = self.proto.divider("PLANT_MOTOR")
         # wire scaling of the status fields, read from the DBC
         db = self.proto.db
         ps = db.get_message_by_name("PLANT_STATUS")
@@ -288,7 +289,7 @@ class PlantNode(Node):
             deadline = t_k + self.cmd_deadline
         else:
             deadline = t_fb + self.cmd_timeout
-        if k % proto.divider("PLANT_MOTOR") == 0:
+        if k % self._div_pm == 0:
             inc, mc = encoders.incremental_counts, self.motor_counts
             self._send_msg(can.Message(arbitration_id=proto.ID_MOTOR, is_extended_id=False,
                                        data=tx.pack("PLANT_MOTOR", tag, P.wrap24(inc(s.phi_m1, mc)),

@@ -171,7 +171,8 @@ class Recorder(can.Listener):
             finally:
                 msg.channel, msg.timestamp = ch, ts
             self.count += 1
-            if self.count % self._flush_every == 0 or time.monotonic() - self._t_flush >= self._flush_s:
+            if self.count % self._flush_every == 0 or (not self.count & 31
+                                                        and time.monotonic() - self._t_flush >= self._flush_s):
                 self._t_flush = time.monotonic()
                 for w in self._writers:
                     _flush(w)
