@@ -514,6 +514,48 @@ def bench_kernel(repeats: int = 3, n_steps: int = 20000) -> None:
     record("vec kernel bit-identical to scalar", str(same), same)
 
 
+def kernel_profile(n_steps: int = 20000) -> None:
+    """Where one lane group's time goes: the whole vec kernel, RK4 alone, the board steps alone."""
+    from numba import njit
+    from hil.sim.reference import reference_coeffs
+    base = Params()
+    L = m.LANES
+    scs = [hil.study.paper.scenario(base, "cross", T=0.1 * j) for j in range(L)]
+    P = np.stack([m.pack_params(sim.effective_plant(s)) for s in scs])
+    C = np.stack([np.array(reference_coeffs(s).as_tuple(), dtype=float) for s in scs])
+    X0 = np.stack([m.initial_state(P[j]) for j in range(L)])
+    cc = sim.guidance_counts(sim.guidance_angles(base, n_steps), base.interface.load_encoder_bits).astype(float)
+    out, xend, lsb = np.empty((L, n_steps, len(sim.SIGNALS))), np.empty_like(X0), base.interface.load_lsb_rad
+
+    @njit
+    def rk4_only(M, n):
+        for _ in range(n):
+            m.advance_lanes(M, 1e-3, 1)
+
+    @njit
+    def board_only(M, S, n):
+        for k in range(n):
+            for b in range(L):
+                M[m.R_W1 * L + b], M[m.R_W2 * L + b] = sim._board(
+                    cc[k] * lsb, M[(m.R_X + m.X_THL) * L + b] + 1e-9 * k, 24, lsb, S, b, C)
+    M = m.lanes_array()
+    for b in range(L):
+        M[m.R_P * L + b:(m.R_P + m.N_PARAM) * L:L] = P[b]
+    rk4_only(M.copy(), 2)
+    board_only(M.copy(), np.zeros((3, L)), 2)
+    t0 = time.perf_counter()
+    sim._batch_kernel_vec(X0, P, C, cc, lsb, 24, 1e-3, 1, out, xend)
+    t1 = time.perf_counter()
+    rk4_only(M.copy(), n_steps)
+    t2 = time.perf_counter()
+    board_only(M.copy(), np.zeros((3, L)), n_steps)
+    t3 = time.perf_counter()
+    tk, ta, tb = t1 - t0, t2 - t1, t3 - t2
+    print(f"profile of one lane group ({L} scenarios x {n_steps} steps): kernel {tk:.2f} s, RK4 alone {ta:.2f} s "
+          f"({100 * ta / tk:.0f} %), board steps alone {tb:.2f} s ({100 * tb / tk:.0f} %); the rest is outputs "
+          f"and recording (shares move with the load)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=7, help="timed runs of the single scenario (default 7)")
@@ -527,6 +569,7 @@ def main(argv=None) -> int:
           f"numba {numba.__version__} ({numba.config.NUMBA_NUM_THREADS} threads), {os.cpu_count()} CPUs, "
           f"{platform.processor() or platform.machine()}; load average {os.getloadavg()[0]:.2f}")
     bench_kernel()
+    kernel_profile()
     if not a.kernel_only:
         bench_compile()
         rate = bench_single(a.repeats)
