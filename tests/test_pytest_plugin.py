@@ -97,6 +97,7 @@ def test_harness_run_injects_faults(pytester):
             f = res.results["faults"]
             assert f["injected"][0]["injected"] == 30
             assert res.results["nodes"]["board"]["bad_crc"] == 30
+            assert set(f) == {"seed", "injected", "plant", "board", "lost_rx", "refused_tx", "babbled"}
             assert [e for e, *_ in f["plant"]["log"]] == ["trip", "recover"]
             assert [e for e, *_ in f["board"]["log"]] == ["trip", "recover"]
             assert not res.passed

@@ -200,6 +200,9 @@ def test_the_harness_report_carries_the_faults(tmp_path):
     run = run_fault(Params(), [Fault("corrupt_crc", "BOARD_COMMAND", rate=0.2, start=100, stop=300)],
                     n_cycles=600, report=True, out_dir=tmp_path)
     rep = json.loads((tmp_path / "report.json").read_text())
+    # one schema for results["faults"] (docs/faults.md), the same as the pytest plugin's
+    assert set(rep["faults"]) == {"seed", "injected", "plant", "board", "lost_rx", "refused_tx", "babbled"}
+    assert {"periods", "trips", "log", "tx_errors"} <= set(rep["faults"]["plant"]) & set(rep["faults"]["board"])
     assert rep["faults"]["injected"][0]["injected"] == run.assessment["injected"] > 0
     assert rep["nodes"]["plant"]["bad_crc"] == run.assessment["injected"]
     assert rep["assessment"]["detected"] is True
