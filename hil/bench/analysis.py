@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from hil.bench.host import HostRecord
-from hil.bench.timing import _summary
+from hil.bench.timing import summary
 from hil.params import Params
 from hil.sim.loop import SIGNALS, Trace
 from hil.wire import protocol as P
@@ -194,7 +194,7 @@ def bus_timing(rec: HostRecord, params: Params) -> dict:
     dur = (t_fb[-1] - t_fb[0]) if len(t_fb) > 1 else math.nan
     return {"cycles_seen": len(ks), "duration_s": dur,
             "cycles_per_s": (len(ks) - 1) / dur if dur and dur > 0 else math.nan,
-            "period_jitter_us": _summary(intervals), "turnaround_us": _summary(turn)}
+            "period_jitter_us": summary(intervals), "turnaround_us": summary(turn)}
 
 
 def node_counters(rec: HostRecord) -> dict:

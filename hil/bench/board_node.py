@@ -38,7 +38,6 @@ from __future__ import annotations
 import threading
 import time
 
-from firmware_model.board_q import board_init, board_reset, board_step
 from firmware_model.design import compensator_code
 from firmware_model import impl as board_impl
 
@@ -46,6 +45,8 @@ from hil.bench.node import Node
 from hil.wire import protocol as P
 from hil.equiv.boards import compile_params as compile_for   # the board's const block: one home, hil.equiv.boards
 from hil.params import Params, Watchdog
+
+__all__ = ["BoardNode", "CMD_FLAG_WATCHDOG", "RECOVER_PERIODS", "WATCHDOG_PERIODS", "compile_for"]
 
 #: default board watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
 WATCHDOG_PERIODS = Watchdog().board_periods

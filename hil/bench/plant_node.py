@@ -52,9 +52,11 @@ from virtual_plant import encoders
 from virtual_plant.plant import Plant
 
 from hil.bench.node import Node, gc_paused
-from hil.bench.timing import PlantTiming, _summary
+from hil.bench.timing import PlantTiming, summary
 from hil.wire import protocol as P
 from hil.params import Params, Watchdog
+
+__all__ = ["CLOCKS", "FAULT_AMP_OFF", "PlantCounters", "PlantNode", "RECOVER_PERIODS", "WATCHDOG_PERIODS"]
 
 CLOCKS = ("lockstep", "realtime")
 #: default plant watchdog periods and recovery count: ``hil.params.Watchdog`` (justified there)
@@ -420,8 +422,8 @@ class PlantNode(Node):
             "clock": self.clock, "Ts": Ts, "counters": c.as_dict(), "rx": self.rx.stats.as_dict(),
             "rx_lifetime": self.rx_totals(), "watchdog": self.watchdog_report(),
             "deadline_miss_rate": c.deadline_miss / n,
-            "period_jitter_us": _summary(intervals),
-            "period_jitter_abs_us": _summary([abs(x) for x in intervals]),
-            "lateness_us": _summary(tim.lateness),
-            "turnaround_us": _summary(tim.turnaround),
+            "period_jitter_us": summary(intervals),
+            "period_jitter_abs_us": summary([abs(x) for x in intervals]),
+            "lateness_us": summary(tim.lateness),
+            "turnaround_us": summary(tim.turnaround),
         }

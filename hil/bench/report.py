@@ -13,20 +13,22 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["clean", "plot", "summary_text", "write_error_report", "write_report"]
 
-def _clean(o):
+
+def clean(o):
     """JSON-safe copy: numpy scalars to Python, NaN/inf to None, private keys dropped."""
     if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items() if not str(k).startswith("_")}
+        return {str(k): clean(v) for k, v in o.items() if not str(k).startswith("_")}
     if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
+        return [clean(v) for v in o]
     if isinstance(o, (np.integer,)):
         return int(o)
     if isinstance(o, (np.floating, float)):
         v = float(o)
         return v if math.isfinite(v) else None
     if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
+        return clean(o.tolist())
     if isinstance(o, (np.bool_,)):
         return bool(o)
     return o
@@ -75,7 +77,7 @@ def write_report(res: dict, out_dir: str | Path, plots: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     files = {}
     p = out / "report.json"
-    p.write_text(json.dumps(_clean(res), indent=2, sort_keys=False) + "\n")
+    p.write_text(json.dumps(clean(res), indent=2, sort_keys=False) + "\n")
     files["json"] = p
     p = out / "summary.txt"
     p.write_text(summary_text(res))
@@ -95,7 +97,7 @@ def write_error_report(exc: BaseException, params, clock: str, out_dir: str | Pa
     doc = {"pass": False, "clock": clock, "error": err, "checks": [
         {"name": "run completed", "ok": False, "detail": err}], "params": params.to_dict()}
     files = {"json": out / "report.json", "summary": out / "summary.txt"}
-    files["json"].write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    files["json"].write_text(json.dumps(clean(doc), indent=2) + "\n")
     files["summary"].write_text(f"backlash-hil bench run: FAIL (ended in an error)\n  {err}\n")
     return files
 
@@ -143,3 +145,6 @@ def plot(res: dict, path: Path) -> bool:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return True
+
+
+_clean = clean          # the old private name (callers of other rooms: use clean)

@@ -15,7 +15,7 @@ class PlantTiming:
     turnaround: list = field(default_factory=list)  # command arrival - FB send of its cycle
 
 
-def _summary(values, scale: float = 1e6) -> dict:
+def summary(values, scale: float = 1e6) -> dict:
     """min/mean/p99/max of ``values`` times ``scale`` (default: s -> us); empty -> NaNs."""
     if not values:
         return {"n": 0, "min": math.nan, "mean": math.nan, "p99": math.nan, "max": math.nan}
@@ -24,5 +24,3 @@ def _summary(values, scale: float = 1e6) -> dict:
     p99 = v[min(n - 1, int(math.ceil(0.99 * n)) - 1)]
     return {"n": n, "min": v[0] * scale, "mean": sum(v) / n * scale, "p99": p99 * scale, "max": v[-1] * scale}
 
-
-summary = _summary

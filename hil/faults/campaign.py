@@ -108,7 +108,7 @@ class CampaignRow:
     results: dict
 
     def as_dict(self) -> dict:
-        from hil.bench.report import _clean
+        from hil.bench.report import clean as _clean
         return {"fault": self.fault.describe(), "rate": self.fault.rate_text(), **_clean(self.assessment),
                 "checks": self.results["checks"], "faults": _clean(self.results["faults"])}
 
