@@ -40,6 +40,8 @@ from pathlib import Path
 
 import pytest
 
+__all__ = ["ExternalBoard", "Harness", "HilConfig", "SCENARIOS", "python_can_config"]
+
 SCENARIOS = ("harmonic", "hold")
 BOARD_KINDS = ("model", "external", "qemu-m4")
 _OPTIONS = (

@@ -25,6 +25,9 @@ from hil.bench.runner import Started, Topology
 from hil.params import Params
 from hil.serial.bridge import ROLE_BOARD, PtyPort, SerialBus, default_baud, open_port
 
+__all__ = ["SerialBoard", "SerialChain", "SerialProcesses", "add_serial_arguments", "main", "run_from_args",
+           "run_serial_in_process"]
+
 log = logging.getLogger("hil.serial.board")
 
 
