@@ -128,9 +128,10 @@ def test_physical_factors_hold_for_the_default_parameters():
 
 
 def test_value_tables_match_the_firmware_codes():
-    from firmware_model.design import COMP_BIAS, COMP_CROSS, COMP_NONE
+    from firmware_model.design import COMPENSATORS, compensator_code
     bs = DB.get_message_by_name("BOARD_STATUS").get_signal_by_name("BS_Mode").choices
-    assert {int(k): str(v) for k, v in bs.items()} == {COMP_NONE: "NONE", COMP_BIAS: "BIAS", COMP_CROSS: "CROSS"}
+    expected = {compensator_code(n): n.upper() for n in COMPENSATORS if n != "ideal"}   # ideal runs as none
+    assert {int(k): str(v) for k, v in bs.items()} == expected
     for msg, sig in (("PLANT_DIAG", "PD_State"), ("BOARD_STATUS", "BS_State"), ("HOST_HEARTBEAT", "HH_State"),
                      ("BOARD_HEARTBEAT", "BH_State"), ("PLANT_HEARTBEAT", "PH_State")):
         ch = DB.get_message_by_name(msg).get_signal_by_name(sig).choices
