@@ -2,8 +2,9 @@
 (:mod:`firmware_model.c_board`, the C port built natively on first use).
 
 Both returned objects have the board_q API: ``compile_board``, ``board_init(coeffs)``,
-``board_reset(st)``, ``board_step(st, coeffs, phi_c, phi_l) -> (w1, w2)``, ``COUNTERS``; and
-``run_case(coeffs, phi_c, phi_l) -> columns`` (the golden-vector runner, :mod:`hil.equiv.vectors`).
+``board_reset(st)``, ``board_step(st, coeffs, phi_c, phi_l) -> (w1, w2)``, ``COUNTERS``; the C port
+also has ``run_case(coeffs, phi_c, phi_l) -> columns`` (the golden-vector runner in C; the Python
+one is :func:`hil.equiv.vectors.run_case`, since nothing here imports :mod:`hil`).
 Callers (the board node, the simulator, ``vectors --check``) only pass the name through.
 """
 from __future__ import annotations
@@ -12,7 +13,7 @@ IMPLS = ("python", "c")
 
 
 class _Python:
-    """board_q with the golden-vector runner attached."""
+    """board_q under the common implementation interface."""
 
     def __init__(self):
         from . import board_q
@@ -22,10 +23,6 @@ class _Python:
         self.board_reset = board_q.board_reset
         self.board_step = board_q.board_step
         self.COUNTERS = board_q.COUNTERS
-
-    def run_case(self, coeffs, phi_c, phi_l) -> dict:
-        from hil.equiv.vectors import run_case
-        return run_case(coeffs, phi_c, phi_l)
 
 
 def get(name: str = "python"):

@@ -46,7 +46,7 @@ def run(args) -> int:
                 return 2
             print(f"{args.check}: {info['steps']} steps on the target at {args.serial} in {info['seconds']:.1f} s")
         else:
-            bad = vx.replay(data, impl.get(args.impl).run_case)
+            bad = vx.replay(data, None if args.impl == "python" else impl.get(args.impl).run_case)
         for line in bad:
             print(line)
         print(f"{args.check}: {'MISMATCH' if bad else 'all cases bit-exact'}")
