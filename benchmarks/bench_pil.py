@@ -1,6 +1,7 @@
 """Processor in the loop: every PIL figure in one run (docs/pil.md).
 
 Run:  python benchmarks/bench_pil.py [--cycles 3000] [--boots 10] [--fuzz 1000000] [--skip-vectors]
+      python benchmarks/bench_pil.py --lean-ab 5 [--cycles 3000]   (only: the PIL link, lean vs full bytes)
 Needs arm-none-eabi-gcc + newlib and qemu-system-arm (unicorn for section 4).
 
 1. boot: QEMU spawn -> first HELLO from the firmware (median, max over --boots boots);
@@ -116,6 +117,29 @@ def pil_runs(cycles: int) -> list[dict]:
     return rows
 
 
+def lean_vs_full(cycles: int, rounds: int, comp: str = "cross") -> dict:
+    """The PIL link (lean: only the frames the firmware consumes, no leading delimiter) against the
+    bytes `backlash-hil bridge` sends a real board (full), alternately, ``rounds`` times each."""
+    from hil.serial.pil import run_pil
+    p = Params().replace(controller={"compensator": comp})
+    runs: dict = {"lean": [], "full": []}
+    for _ in range(rounds):
+        for mode in ("lean", "full"):
+            r = run_pil(p, f"/tmp/bench-pil-{mode}", n_cycles=cycles, record=False, report=False,
+                        lean=(mode == "lean"))
+            t = r.target
+            runs[mode].append({"pass": r.passed, "cycles_per_s": t["cycles_per_s"],
+                               "down_B": t["bytes_per_cycle"]["down"], "up_B": t["bytes_per_cycle"]["up"],
+                               "board_rt_mean_ms": r.bridge["latency_board"]["mean_ms"]})
+    out = {}
+    for mode, rows in runs.items():
+        out[mode] = {k: statistics.median(r[k] for r in rows) for k in ("cycles_per_s", "down_B", "up_B",
+                                                                         "board_rt_mean_ms")}
+        out[mode]["all_passed"] = all(r["pass"] for r in rows)
+        out[mode]["cycles_per_s_each"] = [round(r["cycles_per_s"]) for r in rows]
+    return out
+
+
 def insn_vs_unicorn() -> list[dict]:
     from firmware_model.c_cortex_m4 import Emulator
     from hil.equiv import vectors as vx
@@ -179,7 +203,14 @@ def main() -> int:
     ap.add_argument("--boots", type=int, default=10)
     ap.add_argument("--fuzz", type=int, default=1_000_000)
     ap.add_argument("--skip-vectors", action="store_true", help="skip section 4 (about 2 minutes)")
+    ap.add_argument("--lean-ab", type=int, default=0, metavar="ROUNDS",
+                    help="only compare the PIL link (lean) with the full bridge bytes, ROUNDS runs each")
     a = ap.parse_args()
+    if a.lean_ab:
+        print(f"PIL link lean vs full, cross, {a.cycles} lockstep cycles, {a.lean_ab} alternate rounds (medians):")
+        for mode, r in lean_vs_full(a.cycles, a.lean_ab).items():
+            print(f"  {mode}: {r}", flush=True)
+        return 0
     print("1. boot to first HELLO:", boot(a.boots), flush=True)
     print("2. UART:", uart_cost(), flush=True)
     print(f"3. PIL lockstep, {a.cycles} cycles per run:", flush=True)

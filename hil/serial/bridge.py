@@ -30,6 +30,7 @@ import threading
 import time
 import tty
 from collections import deque
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import can
@@ -286,7 +287,7 @@ class SerialBus(can.BusABC):
 
     def __init__(self, channel: str | None = None, *, role: str = ROLE_HOST, baudrate: int | None = None,
                  port=None, link: sl.LinkMap | None = None, reconnect_s: float = 0.2, wait: bool = False,
-                 write_timeout: float = 0.1, **kwargs):
+                 write_timeout: float = 0.1, lead_delimiter: bool = True, **kwargs):
         if role not in (ROLE_HOST, ROLE_BOARD):
             raise ValueError(f"role must be {ROLE_HOST!r} or {ROLE_BOARD!r}, got {role!r}")
         if channel is None and port is None:
@@ -297,6 +298,10 @@ class SerialBus(can.BusABC):
         self.baudrate = int(baudrate) if baudrate is not None else default_baud()
         self.reconnect_s = float(reconnect_s)
         self.write_timeout = write_timeout
+        # False: frames other than HELLO go out without their leading 0x00 (one byte less each; the
+        # receivers are unchanged).  Only for a noiseless line (the PIL's TCP socket to QEMU): on a
+        # UART the leading delimiter ends idle-line noise so that it costs no frame (docs/serial-link.md).
+        self.lead_delimiter = bool(lead_delimiter)
         self.channel_info = f"serial {self.url} ({role} side, {self.baudrate} baud)"
         self._tx_dir, self._rx_dir = (sl.DOWN, sl.UP) if role == ROLE_HOST else (sl.UP, sl.DOWN)
         self._hello_role = sl.ROLE_HOST if role == ROLE_HOST else sl.ROLE_BOARD
@@ -388,6 +393,8 @@ class SerialBus(can.BusABC):
         with self._lock:
             seq = self.encoder.seq
             wire = self.encoder.encode(mtype, payload)
+            if not self.lead_delimiter:
+                wire = wire[1:]
             if on_seq is not None:
                 on_seq(seq)
         return seq if self._write(wire) else None
@@ -519,6 +526,7 @@ class BridgeStats:
     down: int = 0                # CAN -> UART frames relayed
     up: int = 0                  # UART -> CAN frames relayed
     ignored: int = 0             # CAN frames not for the board (other nodes' traffic)
+    filtered: int = 0            # frames for the board that it does not use, not relayed (``forward``)
     can_send_errors: int = 0
     board_resets: int = 0        # HELLOs from a board already heard from
     board_silences: int = 0      # times the board stopped answering for longer than silence_s
@@ -551,9 +559,14 @@ class Bridge:
     :attr:`journal` gets one ``(n or None, CMD_Tag)`` per COMMAND relayed up, in order
     (None: the ack names no FEEDBACK, e.g. a command released by a late SETPOINT).  Unlike
     the 4-bit cycle tag it does not alias when the board falls more than 16 periods behind.
+
+    ``forward`` (PIL runs): the DBC names of the DOWN messages to relay; the other DOWN frames
+    (ones that board does not use, e.g. PLANT_MOTOR for the PIL firmware) are counted in
+    ``filtered`` and not written.  None (``backlash-hil bridge``): every DOWN frame, as the DBC says.
     """
 
-    def __init__(self, can_bus, link: SerialBus, silence_s: float = 0.05, journal: bool = False):
+    def __init__(self, can_bus, link: SerialBus, silence_s: float = 0.05, journal: bool = False,
+                 forward: Collection[str] | None = None):
         if link.role != ROLE_HOST:
             raise ValueError("the bridge needs the host side of the serial link (role='host')")
         self.can_bus = can_bus
@@ -570,6 +583,14 @@ class Bridge:
         self._last_down_fb = 0.0
         self._cmd_id = link.link.by_type[sl.MessageType.COMMAND].frame_id
         self._fb_id = link.link.by_type[sl.MessageType.FEEDBACK].frame_id
+        if forward is not None:
+            names = {e.name: e.frame_id for e in link.link.entries(sl.DOWN)}
+            unknown = set(forward) - set(names)
+            if unknown:
+                raise ValueError(f"forward: {sorted(unknown)} are not messages the link sends to the board")
+            self._forward = {names[n] for n in forward}
+        else:
+            self._forward = None
         self.journal: list[tuple[int | None, int]] | None = [] if journal else None
         self._n_fb = 0                                   # FEEDBACK frames forwarded so far
         self._fb_of_frame: dict[int, int] = {}           # unwrapped link seq -> n of the FEEDBACK sent under it
@@ -622,6 +643,9 @@ class Bridge:
             if e is None or e.direction != sl.DOWN or msg.is_extended_id or msg.is_remote_frame \
                     or msg.is_error_frame:
                 st.ignored += 1
+                continue
+            if self._forward is not None and msg.arbitration_id not in self._forward:
+                st.filtered += 1
                 continue
             data = bytes(msg.data)
             is_fb = msg.arbitration_id == self._fb_id and len(data) >= 2
@@ -729,7 +753,7 @@ class Bridge:
 
     def report(self) -> dict:
         st = self.stats
-        return {"frames_down": st.down, "frames_up": st.up, "ignored": st.ignored,
+        return {"frames_down": st.down, "frames_up": st.up, "ignored": st.ignored, "filtered": st.filtered,
                 "can_send_errors": st.can_send_errors, "board_resets": st.board_resets,
                 "board_silences": st.board_silences, "board_silent": st.silent_since is not None,
                 "latency_board": st.latency_board.as_dict(), "latency_down": st.latency_down.as_dict(),

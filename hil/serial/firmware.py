@@ -58,6 +58,11 @@ FORBIDDEN = re.compile(r"__aeabi_(f|d|[lu]*l?div|[lu]*ldivmod|i2f|i2d|l2f|l2d)|_
                        r"__udivdi3|__divdi3|__moddi3|__umoddi3")
 
 
+#: The DOWN messages the firmware's node (node.c: RX_FB, RX_SP, RX_HH) consumes.  It counts every
+#: other DOWN frame (PLANT_MOTOR, PLANT_HEARTBEAT) in rx_ignored and does nothing else with it, so
+#: the PIL bridge relays only these (``Bridge(forward=...)``, docs/serial-link.md "PIL link").
+NODE_CONSUMES = ("PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT")
+
 def diag_fields() -> list[str]:
     """Field names of the DIAG frame, in order, read from target_diag.h (their one home)."""
     text = (TARGET_DIR / "target_diag.h").read_text()

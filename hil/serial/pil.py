@@ -54,9 +54,12 @@ def target_figures(diag: dict, icount: bool) -> dict:
 def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep", n_cycles: int | None = None,
             lead: int = 4, record: bool = True, report: bool = True, stop_event: threading.Event | None = None,
             max_miss_rate: float = 1e-3, icount: bool | None = None, silence_s: float = 0.05,
-            cmd_timeout: float = 1.0, during=None, progress=None, log_files=None) -> PilResult:
+            cmd_timeout: float = 1.0, during=None, progress=None, log_files=None, lean: bool = True) -> PilResult:
     """One PIL run (see the module docstring); ``during(qemu, bridge)`` runs in a thread alongside
     (fault tests: kill QEMU).  ``icount`` defaults to True in lockstep, False in realtime.
+    ``lean``: the PIL link (docs/serial-link.md): relay only what the firmware consumes
+    (:data:`hil.serial.firmware.NODE_CONSUMES`), no leading delimiter on the noiseless socket;
+    False: the bytes ``backlash-hil bridge`` sends a real board.
     ``log_files``: recording files (suffix picks the format), default out_dir/bus.blf and bus.log."""
     import can
 
@@ -85,8 +88,9 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     old_si = sys.getswitchinterval()
     try:
         qemu.wait_listening()
-        link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False)
-        bridge = Bridge(buses[2], link, silence_s=silence_s, journal=True)
+        link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False, lead_delimiter=not lean)
+        bridge = Bridge(buses[2], link, silence_s=silence_s, journal=True,
+                        forward=fw.NODE_CONSUMES if lean else None)
         on_hello = link.on_hello
 
         def _hello(f):
@@ -261,7 +265,7 @@ class QemuBoardNode:
 
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  stop_event: threading.Event | None = None, watchdog_periods: int | None = None,
-                 recover_periods: int | None = None, icount: bool | None = None, **_ignored):
+                 recover_periods: int | None = None, icount: bool | None = None, lean: bool = True, **_ignored):
         from ..wire import protocol as P
         from . import firmware as fw
         wd = {k: v for k, v in (("board_periods", watchdog_periods), ("board_recover", recover_periods))
@@ -271,6 +275,7 @@ class QemuBoardNode:
         self.bus = bus
         self.stop_event = stop_event or threading.Event()
         self.icount = sync if icount is None else icount
+        self.lean = lean                          # the PIL link, as run_pil's
         self.proto = P.default_protocol()
         self.rx = type("Rx", (), {})()
         self.rx.stats = P.RxStats()
@@ -317,8 +322,9 @@ class QemuBoardNode:
         self.qemu = QemuBoard(self.image.elf, icount_shift=ICOUNT_SHIFT if self.icount else None).start()
         try:
             self.qemu.wait_listening()
-            self.link = SerialBus(self.qemu.url, role="host", reconnect_s=0.05, wait=False)
-            self.bridge = Bridge(self.bus, self.link)
+            self.link = SerialBus(self.qemu.url, role="host", reconnect_s=0.05, wait=False,
+                                  lead_delimiter=not self.lean)
+            self.bridge = Bridge(self.bus, self.link, forward=fw.NODE_CONSUMES if self.lean else None)
             self._bridge_on_frame = self.link.on_frame
             self.link.on_frame = self._on_frame
             self.bridge.start()

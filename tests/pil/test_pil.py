@@ -69,6 +69,7 @@ def test_pil_run_is_bit_exact(tmp_path, comp):
     # the plant may send one feedback more than the host judges (its STOP crosses it)
     assert 2000 <= fwf["step"]["measured"] == fwf["node"]["node_steps"] <= 2001
     assert 50 < fwf["step"]["max"] < 1000 and fwf["node"]["rx_bad_crc"] == 0
+    assert fwf["node"]["rx_ignored"] == 0 and r.bridge["filtered"] > 0      # the PIL link: nothing it ignores
     link = fwf["link"]
     assert link["crc_errors"] == link["framing_errors"] == link["replays"] == link["frames_lost"] == 0
     assert r.target["qemu_exit"] == 0
@@ -331,3 +332,21 @@ def test_realtime_pil_judges_every_command_on_the_feedback_it_answered(tmp_path)
     assert sh["float_violations"] == 0
     failing = {c["name"] for c in r.bench.results["checks"] if c["ok"] is False}
     assert failing <= {"deadline-miss rate"}, failing
+
+
+@arm
+@qemu
+def test_the_full_bridge_bytes_give_the_firmware_the_same_run(tmp_path):
+    """lean=False: every DOWN frame the DBC sends the board, each with its leading delimiter, as
+    `backlash-hil bridge` sends a real board.  The firmware counts the extra frames as ignored and
+    answers exactly as on the lean PIL link: the same command integers, cycle by cycle."""
+    from hil.serial.pil import run_pil
+    p = _params("bias")
+    runs = {lean: run_pil(p, tmp_path / str(lean), n_cycles=1500, record=False, report=False, lean=lean)
+            for lean in (True, False)}
+    for r in runs.values():
+        assert r.passed and r.bench.results["shadow"]["integer_exact_mismatches"] == 0
+    full, lean = runs[False], runs[True]
+    assert full.bridge["filtered"] == 0 and full.target["firmware"]["node"]["rx_ignored"] == lean.bridge["filtered"] > 0
+    assert full.target["bytes_per_cycle"]["down"] > lean.target["bytes_per_cycle"]["down"] + 3
+    assert [c[:4] for c in full.bench.record.cmd] == [c[:4] for c in lean.bench.record.cmd]
