@@ -25,11 +25,14 @@ def _words(res):
     return [(k, w1, w2, f) for (k, w1, w2, f, _t) in res.record.cmd]
 
 
-def test_threads_and_processes_give_the_same_commands(tmp_path):
+def test_threads_processes_and_the_serial_chain_give_the_same_commands(tmp_path):
     a = run_bench(Params(), Threads(), tmp_path / "t", n_cycles=600, record=False, report=False)
     b = run_bench(Params(), Processes("udp"), tmp_path / "p", n_cycles=600, record=False, report=False)
     assert a.passed and b.passed, (a.results["checks"], b.results["checks"])
     assert _words(a) == _words(b) and len(_words(a)) == 600
+    from hil.serial.board import SerialChain
+    c = run_bench(Params(), SerialChain(), tmp_path / "s", n_cycles=600, record=False, report=False)
+    assert c.passed and _words(c) == _words(a)                 # the board behind a pty: the same commands
 
 
 class LongLived:
