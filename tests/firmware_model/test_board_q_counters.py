@@ -145,6 +145,28 @@ def test_pi_output_saturation_is_counted_each_step():
     assert st.sat_v == 3
 
 
+@pytest.mark.parametrize("comp", ["bias", "cross"])
+@pytest.mark.parametrize("sign", [1, -1])
+def test_channel_saturation_is_counted_each_step(comp, sign):
+    """th1 / th2 beyond q31: bias with v at the rail (integrator shift 1, x at the rail), cross with a
+    lag state at the rail (both unreachable from compiled coefficients and valid inputs)."""
+    k0 = compile_params(Params().replace(controller={"compensator": comp}))[0]
+    k = dataclasses.replace(k0, ki_shift=k0.frac + 1) if comp == "bias" else k0
+    st = board_init(k)
+    H = 1 << (k.bits - 1)
+    rail = fx.INT32_MAX if sign > 0 else fx.INT32_MIN
+    for _ in range(3):
+        if comp == "bias":
+            st.x_acc = rail << k.x_to_a
+        else:
+            lag = st.lag1 if sign > 0 else st.lag2               # th1 = p + y1, th2 = n + y2
+            lag.y, lag.acc = rail, rail << (k.a1_shift if sign > 0 else k.a2_shift)
+        words = board_step(st, k, sign * (H - 1), 0)
+        assert (st.w1, st.w2) == words
+    th = "th1" if sign > 0 else "th2"                          # v + delta / p + y1 up, v - delta / n + y2 down
+    assert _counts(st).get(th) == 3, (th, _counts(st))
+
+
 @pytest.mark.parametrize("x_lsb", [1, -1])
 def test_one_lsb_of_v_goes_to_its_own_channel(x_lsb):
     """cross: p = max(v, 0), n = min(v, 0); v = +-1 LSB of A (theta = 0, x = +-1) is not lost."""

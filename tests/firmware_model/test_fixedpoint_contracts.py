@@ -69,9 +69,19 @@ def test_operand_limits_are_exact_and_checked_one_by_one(name, msg, args, pos, w
 
 
 def test_pi_q63_refuses_an_accumulator_whose_rounded_shift_is_not_q31():
-    fx.pi_q63(0, 0, fx.INT32_MAX << 8, 8, 1, 1 << 62)        # rnd(acc >> 8) = 2^31 - 1: fits
-    with pytest.raises(OverflowError, match=r"^pi_q63: rnd\(acc >> n\)"):
-        fx.pi_q63(0, 0, (fx.INT32_MAX + 1) << 8, 8, 1, 1 << 62)
+    for edge in Q31:                                          # rnd(acc >> 8) = -2^31 and 2^31 - 1: fit
+        fx.pi_q63(0, 0, edge << 8, 8, 1, 1 << 62)
+    for beyond in (Q31[0] - 1, Q31[1] + 1):
+        with pytest.raises(OverflowError, match=r"^pi_q63: rnd\(acc >> n\)"):
+            fx.pi_q63(0, 0, beyond << 8, 8, 1, 1 << 62)
+
+
+def test_pi_q63_saturates_theta_times_2f_at_exactly_2_31():
+    """theta 2^f = 2^31 (theta = 2^24, f = 7) is one beyond q31: it saturates to 2^31 - 1 before x is added."""
+    v, acc, sv, sx = fx.pi_q63(1 << 24, 7, -(1 << 8), 8, 0, 1 << 40)      # x = rnd(-256 >> 8) = -1
+    assert (v, sv) == (fx.INT32_MAX - 1, 0)
+    v, acc, sv, sx = fx.pi_q63(-(1 << 24), 7, 1 << 8, 8, 0, 1 << 40)      # -2^31 fits: no saturation
+    assert (v, sv) == (fx.INT32_MIN + 1, 0)
 
 
 def test_saturating_helpers_never_raise_and_hit_both_rails():
