@@ -25,6 +25,10 @@ def add_parser(sub) -> None:
     p.add_argument("--icount", choices=("auto", "on", "off"), default="auto",
                    help="QEMU -icount shift=10 for exact instruction counts (auto: on in lockstep, off in "
                         "realtime, where the firmware's clock must follow host time)")
+    p.add_argument("--full-link", action="store_true",
+                   help="send the firmware the bytes `backlash-hil bridge` sends a real board (every frame the "
+                        "DBC sends the board, both delimiters); default: the PIL link, only the frames the "
+                        "firmware consumes (docs/serial-link.md 6a)")
     p.set_defaults(func=run)
 
 
@@ -51,7 +55,7 @@ def run(args) -> int:
         try:
             r = run_pil(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                         record=not args.no_record, stop_event=stop, max_miss_rate=args.max_miss_rate,
-                        icount=icount, progress=progress, log_files=log_files(args))
+                        icount=icount, progress=progress, log_files=log_files(args), lean=not args.full_link)
         except (BenchError, RuntimeError) as e:
             print(f"backlash-hil pil: {e}", file=sys.stderr)
             return 2

@@ -347,6 +347,21 @@ def test_the_full_bridge_bytes_give_the_firmware_the_same_run(tmp_path):
     for r in runs.values():
         assert r.passed and r.bench.results["shadow"]["integer_exact_mismatches"] == 0
     full, lean = runs[False], runs[True]
-    assert full.bridge["filtered"] == 0 and full.target["firmware"]["node"]["rx_ignored"] == lean.bridge["filtered"] > 0
+    # PLANT_MOTOR every 10 cycles (plus PLANT_HEARTBEAT every 100 ms of wall time, run-length dependent)
+    assert full.bridge["filtered"] == 0 and full.target["firmware"]["node"]["rx_ignored"] >= 150
+    assert lean.bridge["filtered"] >= 150 and lean.target["firmware"]["node"]["rx_ignored"] == 0
     assert full.target["bytes_per_cycle"]["down"] > lean.target["bytes_per_cycle"]["down"] + 3
     assert [c[:4] for c in full.bench.record.cmd] == [c[:4] for c in lean.bench.record.cmd]
+
+
+@arm
+@qemu
+def test_pil_command_full_link_sends_every_frame(tmp_path):
+    import json
+    for flag, filtered_zero in (([], False), (["--full-link"], True)):
+        out = tmp_path / ("full" if flag else "lean")
+        r = subprocess.run([sys.executable, "-m", "hil.cli", "pil", "--cycles", "300", "--no-record", "--out",
+                            str(out), *flag], cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        pil = json.loads((out / "report.json").read_text())["pil"]
+        assert (pil["bridge"]["filtered"] == 0) == filtered_zero, pil["bridge"]
