@@ -127,8 +127,10 @@ def test_plugin_100_runs_on_udp_loopback_without_a_failure(pytester):
         @pytest.mark.parametrize("i", range(100))
         def test_run(hil_harness, i):
             res = hil_harness.run("harmonic", cycles=300, record=False)
-            assert res.passed, hil_harness.explain(res)
-            assert res.results["shadow"]["checked"] == 300
+            r = res.results
+            assert res.passed, (hil_harness.explain(res), r["nodes"], r["shadow"]["unverifiable"],
+                                r["shadow"]["missing_commands"])
+            assert r["shadow"]["checked"] == 300
     """)
     r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-interface", "udp_loopback",
                                       "--hil-channel", f"127.0.0.1:{free_udp_block()}")

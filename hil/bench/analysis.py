@@ -39,7 +39,8 @@ def board_inputs(rec: HostRecord) -> dict:
     cc, sps, fb = rec.setpoints, rec.sp_streamed, rec.fb
     held = 0
     out = {"k": [], "phi_c": [], "phi_l": [], "frozen": [], "w1": [], "w2": [],
-           "unverifiable": 0, "setpoint_held": 0, "watchdog_zero": 0, "gaps": 0, "last_k": -1}
+           "unverifiable": 0, "first_unverifiable": None, "setpoint_held": 0, "watchdog_zero": 0, "gaps": 0,
+           "last_k": -1}
     last_k = -1
     for (k, w1, w2, flags, _ts) in rec.cmd:
         if k <= last_k:
@@ -50,6 +51,8 @@ def board_inputs(rec: HostRecord) -> dict:
         f = fb.get(k)
         if f is None:
             out["unverifiable"] += 1
+            if out["first_unverifiable"] is None:
+                out["first_unverifiable"] = k
             continue
         frozen = bool(flags & CMD_FLAG_WATCHDOG)
         if frozen:
@@ -121,7 +124,8 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
     out = {
         "commands": len(rec.cmd), "checked": len(kk), "expected": rec.n_cycles,
         "missing_commands": max(0, rec.n_cycles - (inp["last_k"] + 1)) + inp["gaps"],
-        "unverifiable": inp["unverifiable"], "setpoint_held": inp["setpoint_held"],
+        "unverifiable": inp["unverifiable"], "first_unverifiable": inp["first_unverifiable"],
+        "setpoint_held": inp["setpoint_held"],
         "watchdog_zero": inp["watchdog_zero"],
         "integer_exact_mismatches": int(len(bad)), "first_mismatch": first_mismatch,
         "float_tolerance": {n: {"abs_tol": spec[n].abs_tol, "rel_tol": spec[n].rel_tol} for n in ("w1", "w2")},
@@ -225,6 +229,16 @@ BOARD_COUNTERS = {"mode": "BS_Mode", "sat_w1": "BS_SatW1", "sat_w2": "BS_SatW2",
 
 
 
+def _lost_sync(sh: dict) -> str:
+    """The cause of mismatches that start after a command the harness could not verify: the board stepped
+    on a feedback the harness never received, so the replay no longer holds the board's state."""
+    k0, fm = sh.get("first_unverifiable"), sh.get("first_mismatch")
+    if k0 is None or fm is None or fm["cycle"] <= k0:
+        return ""
+    return (f" (all after cycle {k0}, whose feedback the harness did not receive: the replay cannot follow "
+            f"the board's state past it)")
+
+
 def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: float, tr) -> list[dict]:
     """The verdict's checks, each with the detail that names its cause."""
     n = rec.n_cycles
@@ -243,7 +257,7 @@ def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: f
               f"{rate:.2e} (limit {max_miss_rate:.0e}); {miss} cycles without a verifiable command")
     wd = f"; {sh['watchdog_zero']} watchdog zero commands replayed frozen" if sh["watchdog_zero"] else ""
     check("board == integer model (bit-exact)", sh["integer_exact_mismatches"] == 0 and sh["checked"] > 0,
-          f"{sh['integer_exact_mismatches']} mismatches in {sh['checked']} commands{wd}"
+          f"{sh['integer_exact_mismatches']} mismatches in {sh['checked']} commands{wd}{_lost_sync(sh)}"
           + (f", first {sh['first_mismatch']}" if sh["first_mismatch"] else ""))
     tol = sh["float_tolerance"]
     check("board ~ float reference (hil.equiv.equivalence tolerance)", sh["float_violations"] == 0 and sh["checked"] > 0,

@@ -91,6 +91,7 @@ class BoardNode(Node):
         self.steps = 0
         self._pending: tuple[int, int, float] | None = None   # (tag, load counts, arrival) in sync mode
         self._status_page = 0
+        self._early: tuple[int, int] | None = None    # a feedback that came before the host's RUN
         self._div_bs = self.proto.divider("BOARD_STATUS")
         # free running: the watchdog also counts wall-clock periods (lockstep: only the plant's tags)
         self._wd_wall = watchdog_periods * params.controller.Ts if watchdog_periods and not sync else None
@@ -192,6 +193,13 @@ class BoardNode(Node):
         self.wd_zero_cmds += 1
 
     def _on_feedback(self, tag: int, load: int) -> None:
+        if self._host_state is not None and self._host_state != P.STATE_RUN and self.state == P.STATE_READY:
+            # a host drives this board and has not said RUN: the plant's first feedback may overtake the
+            # host's RUN (two senders).  Keep it for the RUN edge if this run's setpoints are primed (a
+            # frame after the last STOP, before any priming, is the previous run's tail: dropped)
+            if any(sp is not None for sp in self.slots):
+                self._early = (tag, load)
+            return
         if self.watchdog_periods and self._wd_feedback(tag):
             self._wd_zero(tag)
             return
@@ -245,8 +253,12 @@ class BoardNode(Node):
         self.wd_log = []
         self.state = P.STATE_RUN
         self._heartbeat(force=True)
+        early, self._early = self._early, None
+        if early is not None:
+            self._on_feedback(*early)        # the feedback that overtook the RUN, answered now
 
     def on_stop_edge(self) -> None:
+        self._early = None
         self.slots = [None] * P.TAG_MOD
         self.last_tag = None
         self._pending = None

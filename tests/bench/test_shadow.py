@@ -41,3 +41,36 @@ def test_a_realtime_stall_fails_on_the_miss_rate_only(tmp_path):
     assert r["nodes"]["plant"]["deadline_miss"] >= 5                 # the stall cost deadlines
     strict = [c for c in r["checks"] if c["ok"] is False]
     assert not strict, strict
+
+
+class LosesOneFeedback:
+    """Wraps the host's bus: the host never receives the feedback of its 200th cycle (a lost datagram)."""
+
+    def __init__(self, bus):
+        self.bus, self.n = bus, 0
+
+    def send(self, msg, timeout=None):
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout=None):
+        from hil.wire import protocol as P
+        m = self.bus.recv(timeout)
+        if m is not None and m.arbitration_id == P.default_protocol().ID_FEEDBACK:
+            self.n += 1
+            if self.n == 201:
+                return self.bus.recv(timeout)
+        return m
+
+    def shutdown(self):
+        self.bus.shutdown()
+
+
+def test_mismatches_after_a_feedback_the_harness_missed_name_that_cause(tmp_path):
+    res = run_in_process(Params(), tmp_path, n_cycles=600, record=False, report=False,
+                         bus_wrapper=lambda b, role: LosesOneFeedback(b) if role == "host" else b)
+    sh = res.results["shadow"]
+    # the lost feedback and the next one (the E2E receiver drops the frame after a counter gap)
+    assert sh["unverifiable"] == 2 and sh["first_unverifiable"] == 200
+    detail = {c["name"]: c["detail"] for c in res.results["checks"]}["board == integer model (bit-exact)"]
+    assert sh["integer_exact_mismatches"] > 0 and sh["first_mismatch"]["cycle"] > 200
+    assert "after cycle 200, whose feedback the harness did not receive" in detail

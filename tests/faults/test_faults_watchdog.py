@@ -205,3 +205,25 @@ def test_plant_disables_the_amplifiers_without_commands():
     node.runs = 2
     node.serve()
     assert node.counters.tx_errors > 40
+
+
+def test_a_feedback_that_overtakes_the_hosts_run_is_answered_after_the_reset():
+    """The plant starts on the host's RUN and its first feedback can reach the board before the RUN does
+    (two senders; 2 in ~1000 plugin runs on udp_loopback): the board stepped it, then RUN reset its state
+    under it and every later command differed from the integer model.  It now keeps that feedback for
+    the RUN edge."""
+    bus = ListBus()
+    node = BoardNode(bus, Params(), sync=True)
+    f = Feeder()
+    node.on_frame(frame(PROTO.ID_HOST_HB, f.host.pack("HOST_HEARTBEAT", P.STATE_READY, 0)))
+    for tag in range(4):
+        node.on_frame(f.sp(tag, 1000 * (tag + 1)))          # the host primes the setpoints of cycles 0..3
+    node.on_frame(f.fb(0, 10))                               # the plant's feedback 0 overtakes the RUN
+    assert commands(bus) == []
+    node.on_frame(f.run())
+    node.on_frame(f.fb(1, 20))
+    coeffs, _ = compile_for(node.params)
+    model = board_init(coeffs)
+    expect = [board_step(model, coeffs, 1000, 10), board_step(model, coeffs, 2000, 20)]
+    assert [(c[1], c[2][:2]) for c in commands(bus)] == [(0, expect[0]), (1, expect[1])]
+    assert node.steps == 2
