@@ -85,9 +85,11 @@ def test_cantools_decodes_the_candump_log_with_our_dbc(bench_run):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     out = r.stdout.splitlines()
-    words = [(int(m.group(1)), int(m.group(2))) for m in
-             (re.search(r"BOARD_COMMAND\(CMD_CRC: \d+, CMD_Counter: \d+, CMD_Tag: \d+, "
-                        r"CMD_W1: (-?\d+) LSB, CMD_W2: (-?\d+) LSB", l) for l in out) if m]
+    # the DBC scales the speed words to rpm (default parameters): back to raw words with its factor
+    lsb = P.default_protocol().scale("CMD_W1")
+    words = [(round(float(m.group(1)) / lsb), round(float(m.group(2)) / lsb)) for m in
+             (re.search(r"BOARD_COMMAND\(.*CMD_W1: (-?[\d.e+-]+) rpm, CMD_W2: (-?[\d.e+-]+) rpm", l)
+              for l in out) if m]
     assert words == [(c[1], c[2]) for c in sorted(res.record.cmd)]
     # every frame on the bus is in the DBC: nothing cantools could not decode
     assert not [l for l in out if "Unknown frame id" in l]

@@ -12,8 +12,9 @@ pytestmark = pytest.mark.vcan
 
 
 def test_corrupt_crc_burst_on_vcan0(vcan_channel):
-    run = run_fault(Params(), [Fault("corrupt_crc", "PLANT_FEEDBACK", start=200, stop=230)], n_cycles=500,
-                    interface="socketcan", channel=vcan_channel, cmd_timeout=0.1, sync_timeout=0.05)
+    kw = dict(n_cycles=1800, interface="socketcan", channel=vcan_channel, cmd_timeout=0.1, sync_timeout=0.05)
+    base = run_fault(Params(), [], **kw)          # the fault-free run: safety and recovery are judged against it
+    run = run_fault(Params(), [Fault("corrupt_crc", "PLANT_FEEDBACK", start=200, stop=230)], baseline=base, **kw)   # 1800: the recovery is judged 1200 cycles after the burst
     a = run.assessment
     nodes = run.results["nodes"]
     assert a["injected"] == 30 and a["detected"] and a["reaction_periods"] == 0
@@ -21,4 +22,5 @@ def test_corrupt_crc_burst_on_vcan0(vcan_channel):
     assert [e for e, _ in a["board_watchdog"]] == ["trip", "recover"]
     assert [e for e, _ in a["plant_watchdog"]] == ["trip", "recover"]
     assert a["stops"] and all(s["held"] for s in a["stops"])
+    assert a["safe"] and a["recovered"], a
     assert not a["final_plant_off"] and not a["final_board_fault"]
