@@ -232,9 +232,7 @@ def board_reset(st: BoardStateC) -> None:
 
 def board_step(st: BoardStateC, k: BoardCoeffs, phi_c_counts: int, phi_l_counts: int) -> tuple[int, int]:
     """One control period in C; same contract as :func:`firmware_model.board_q.board_step`."""
-    global board_step
-    board_step = default().board_step            # rebinds itself: later calls skip this indirection
-    return board_step(st, k, phi_c_counts, phi_l_counts)
+    return default().board_step(st, k, phi_c_counts, phi_l_counts)
 
 
 def run(st: BoardStateC, k: BoardCoeffs, phi_c, phi_l, trace: bool = False) -> dict:

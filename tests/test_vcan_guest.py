@@ -26,6 +26,7 @@ GUEST_TIMEOUT_S = 300      # the inner run takes well under a minute; this only 
 
 @pytest.mark.skipif(bool(os.environ.get("VCAN_GUEST")), reason="already inside the vcan guest")
 @pytest.mark.needs("qemu-x86-vcan")
+@pytest.mark.slow                     # ~100 s: in the slow set that .ci/run runs
 def test_socketcan_suite_passes_inside_the_qemu_guest(tmp_path):
     result = tmp_path / "result"
     log = tmp_path / "console.log"

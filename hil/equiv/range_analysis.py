@@ -155,7 +155,7 @@ def _crossfade_rows(k: BoardCoeffs, v, row):
     rw = row("r_q * E", _mul((k.r_q, k.r_q), env), "q63")
     w = row("w = max(vf, rnd(r_q E >> SR))", (max(k.vf_q, _rnd(rw[0], k.r_shift)), max(k.vf_q, _rnd(rw[1], k.r_shift))),
             "q31")
-    num = row("delta_q * (w - min(a, w)) + w/2", (0, k.delta_q * w[1] + (w[1] >> 1)), "q63")
+    row("delta_q * (w - min(a, w)) + w/2", (0, k.delta_q * w[1] + (w[1] >> 1)), "q63")
     b = row("b = num / w (unsigned)", (0, k.delta_q), "q31")
     s1 = row("p + min(y1, 0)", (min(y1[0], 0), max(v[1], 0)), "q31")
     s2 = row("n + max(y1, 0)", (min(v[0], 0), max(y1[1], 0)), "q31")

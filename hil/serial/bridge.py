@@ -19,7 +19,6 @@ blocked in I/O almost all of the time.  Times are ``time.perf_counter``.
 """
 from __future__ import annotations
 
-import errno
 import fcntl
 import logging
 import os

@@ -19,7 +19,6 @@ QEMU listens).  :meth:`kill` is a board loss (SIGKILL), for the fault tests.
 from __future__ import annotations
 
 import ctypes
-import os
 import shutil
 import signal
 import socket

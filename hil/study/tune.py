@@ -150,7 +150,7 @@ def _run(base: Params, v: str, rows: list[dict], standstill: bool, tick, schedul
     if scheduler is None:
         scen = [variant(base, v).replace(controller=c) for c in rows]
         return _metrics_batch(scen, _standstill_guidance(base) if standstill else None, tick)
-    from hil.study.dask_runner import INPROCESS, run_chunks, run_tag
+    from hil.study.dask_runner import run_chunks, run_tag
     chunks = [(base.dumps(), v, json.dumps(rows[i:i + chunk_size]), standstill) for i in range(0, len(rows), chunk_size)]
     tag = run_tag("tune", base.to_dict(), v, rows, standstill, chunk_size)
     res = run_chunks(chunk_metrics, chunks, Path(chunk_dir), tag, scheduler=None if scheduler == "local" else scheduler,

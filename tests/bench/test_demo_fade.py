@@ -9,9 +9,10 @@ import sys
 import pytest
 
 
-@pytest.mark.parametrize("comp, impl", [("fade", "python"), ("envfade", "python"), ("crossfade", "python"),
+@pytest.mark.parametrize("comp, impl", [("fade", "python"), pytest.param("envfade", "python", marks=pytest.mark.slow),
+                                        pytest.param("crossfade", "python", marks=pytest.mark.slow),
                                         pytest.param("crossfade", "c", marks=pytest.mark.needs("cc")),
-                                        pytest.param("envfade", "c", marks=pytest.mark.needs("cc"))])
+                                        pytest.param("envfade", "c", marks=[pytest.mark.needs("cc"), pytest.mark.slow])])
 def test_demo_passes_bit_exact_with_the_new_compensators(tmp_path, comp, impl):
     pf = tmp_path / "p.toml"
     pf.write_text(f'[controller]\ncompensator = "{comp}"\ndelta_deg = 0.005\nv_f_deg = 0.025\nT_f = 0.25\nT1 = 0.15\n'

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import threading
 
 import can
 import pytest
@@ -112,7 +111,7 @@ def test_bad_frames_during_a_run_are_counted_in_the_report_and_fail_it(tmp_path)
 
 
 def test_recordings_are_complete_and_decode_with_the_dbc(tmp_path):
-    res = run_in_process(Params(), tmp_path, n_cycles=400, report=False)
+    run_in_process(Params(), tmp_path, n_cycles=400, report=False)
     blf = read_log(tmp_path / "bus.blf")
     log = read_log(tmp_path / "bus.log")
     assert len(blf) == len(log) > 3 * 400

@@ -102,7 +102,7 @@ def test_a_lockstep_run_replays_at_the_simulated_pace(tmp_path):
     from hil.bench.harness import run_in_process
     from hil.params import Params
     n = 1000
-    res = run_in_process(Params(), tmp_path, n_cycles=n)
+    run_in_process(Params(), tmp_path, n_cycles=n)
     Ts = Params().controller.Ts
     for name in ("bus.log", "bus.blf"):
         frames = read_log(tmp_path / name)

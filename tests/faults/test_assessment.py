@@ -18,6 +18,7 @@ def baseline():
     return run_fault(Params(), [], n_cycles=2600)
 
 
+@pytest.mark.slow
 def test_a_held_command_is_not_safe(baseline_off):
     """Dropped commands with the watchdogs off (the issue had 1,400 cycles; 300 here) used to be 'safe':
     only the speed reference was bounded, and a held command never exceeds it.  The load moves under it."""
@@ -46,6 +47,7 @@ def test_a_fault_only_the_harness_sees_is_not_reported(baseline):
     assert a["reported"] is False and not row_passed(a)
 
 
+@pytest.mark.slow
 def test_the_error_is_measured_over_the_fault_window(baseline):
     harmless = run_fault(Params(), [Fault("duplicate", "PLANT_FEEDBACK", rate=0.1, start=600, stop=1000)],
                          n_cycles=2600, baseline=baseline, cmd_timeout=1.0).assessment

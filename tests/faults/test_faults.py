@@ -153,6 +153,7 @@ def rows():
     return {(r.fault.kind, r.fault.target, r.fault.rate): r for r in rows}
 
 
+@pytest.mark.slow                     # the whole campaign (~40 s): in the slow set of .ci/run
 @pytest.mark.parametrize("f", CAMPAIGN, ids=[f"{f.kind}-{f.target or 'bus'}-{f.rate or 'burst'}" for f in CAMPAIGN])
 def test_each_fault_is_detected_reported_safe_and_recovered(rows, f):
     a = rows[(f.kind, f.target, f.rate)].assessment
@@ -164,6 +165,7 @@ def test_each_fault_is_detected_reported_safe_and_recovered(rows, f):
     assert row_passed(a)
 
 
+@pytest.mark.slow                     # uses the whole campaign (rows)
 def test_counts_match_what_was_injected(rows):
     def nodes(kind, target, rate):
         return rows[(kind, target, rate)].results["nodes"]
@@ -182,6 +184,7 @@ def test_counts_match_what_was_injected(rows):
     assert nodes("babble", "", None)["board"]["unknown_id"] == b.results["faults"]["babbled"]
 
 
+@pytest.mark.slow                     # uses the whole campaign (rows)
 def test_watchdogs_react_after_their_periods_and_release(rows):
     a = rows[("drop", "BOARD_COMMAND", None)].assessment
     assert a["plant_watchdog"] == [("trip", 609), ("recover", 659)]  # 10th missing cycle; 10 valid after

@@ -177,7 +177,8 @@ def test_scalar_step_equals_board_q_for_any_python_int(design, comp, bits, N, se
 
 
 # ------------------------------------------------------------------ 3. closed loop
-@pytest.mark.parametrize("comp", ["none", "bias", "cross", "fade", "envfade", "crossfade"])
+@pytest.mark.parametrize("comp", ["none", "cross", "crossfade"] +           # the other three: slow set
+                         [pytest.param(c, marks=pytest.mark.slow) for c in ("bias", "fade", "envfade")])
 def test_closed_loop_identical_to_the_integer_model(comp):
     from hil.sim.loop import run_loop
     p = Params().replace(controller={"compensator": comp})

@@ -17,6 +17,8 @@ from hil.params import Params
 ROOT = Path(__file__).resolve().parents[2]
 arm = pytest.mark.needs("arm-gcc")
 qemu = pytest.mark.needs("qemu-arm")
+#: the default run keeps one PIL run (cross, the longest step); the others run in the slow set (.ci/run)
+PIL_COMPS = [c if c == "cross" else pytest.param(c, marks=pytest.mark.slow) for c in COMPENSATORS]
 
 
 def _params(comp: str) -> Params:
@@ -55,7 +57,7 @@ def test_a_compensator_missing_from_the_c_board_is_refused_with_its_name(monkeyp
 
 @arm
 @qemu
-@pytest.mark.parametrize("comp", COMPENSATORS)
+@pytest.mark.parametrize("comp", PIL_COMPS)
 def test_pil_run_is_bit_exact(tmp_path, comp):
     """2000 lockstep cycles on the emulated Cortex-M4: every command equals the integer model."""
     from hil.serial.pil import run_pil
@@ -175,6 +177,7 @@ def _trimmed_vectors(n: int) -> dict:
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_golden_vectors_replay_bit_exact_on_the_target():
     """Every board (all compensators) and case of the golden vectors, 100 steps each, on the Thumb code."""
     from hil.serial.target_vectors import replay_on_target
@@ -222,6 +225,7 @@ def test_the_image_build_refuses_a_dbc_whose_fields_moved(monkeypatch):
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_a_link_fault_trips_and_recovers_the_firmware_watchdog():
     """faults --board qemu-m4, one row: 30 corrupted feedback frames; the firmware counts them
     (BS_BadCrc), its watchdog trips and recovers (heartbeat FAULT then RUN), the run stays safe."""
@@ -240,6 +244,7 @@ def test_a_link_fault_trips_and_recovers_the_firmware_watchdog():
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp_path):
     """5000 mutated frames (random, truncated, duplicated, bit-flipped, garbage) into UART0: the
     firmware's link counters (DIAG) equal the Python receiver's on the same bytes, and it still
@@ -319,6 +324,7 @@ def test_a_watchdog_trip_in_lockstep_is_replayed_exactly_and_blamed_on_the_lost_
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_realtime_pil_judges_every_command_on_the_feedback_it_answered(tmp_path):
     """--clock realtime on this emulator: the firmware falls behind the 1 kHz plant (misses), its
     watchdog trips on the wall clock, commands come 16+ periods late (the 4-bit tag aliases).
@@ -336,6 +342,7 @@ def test_realtime_pil_judges_every_command_on_the_feedback_it_answered(tmp_path)
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_the_full_bridge_bytes_give_the_firmware_the_same_run(tmp_path):
     """lean=False: every DOWN frame the DBC sends the board, each with its leading delimiter, as
     `backlash-hil bridge` sends a real board.  The firmware counts the extra frames as ignored and
@@ -356,6 +363,7 @@ def test_the_full_bridge_bytes_give_the_firmware_the_same_run(tmp_path):
 
 @arm
 @qemu
+@pytest.mark.slow
 def test_pil_command_full_link_sends_every_frame(tmp_path):
     import json
     for flag, filtered_zero in (([], False), (["--full-link"], True)):

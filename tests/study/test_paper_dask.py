@@ -1,6 +1,8 @@
 """`backlash-hil paper --scheduler`: the study on a two-worker LocalCluster gives the in-process numbers."""
 import json
 
+import pytest
+
 from hil.params import Params
 from hil.study import dask_runner as dr
 from hil.study.paper import run_study
@@ -10,6 +12,7 @@ def _numbers(res: dict) -> dict:
     return {k: v for k, v in res.items() if k != "wall_time_s"}
 
 
+@pytest.mark.slow
 def test_paper_study_on_two_workers_equals_in_process(tmp_path):
     # a steady window of 62,832 samples, as the default study's: LAPACK's lstsq is thread-count
     # dependent there (hil.study.paper.drive_metrics pins BLAS to one thread)
