@@ -19,14 +19,15 @@ import argparse
 import hashlib
 import hmac
 import sys
-import threading
 import time
 from pathlib import Path
 
 import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_can import pingpong   # noqa: E402  (one ping-pong for both benchmarks)
 from hil.wire import protocol as P   # noqa: E402
 
 CASES = (("BOARD_COMMAND", 3, (1234, -4321, 0x05)),
@@ -142,38 +143,16 @@ def bench_udp(n: int = 3000) -> None:
                     b.recv(1.0)
                 t2 = time.process_time()
                 best_s, best_r = min(best_s, (t1 - t0) / n * 1e6), min(best_r, (t2 - t1) / n * 1e6)
-                best_pp = max(best_pp, _pingpong(a, b, n))
             finally:
                 a.shutdown()
                 b.shutdown()
+            pp_base = free_udp_block(4)            # bench_can's ping-pong, on a fresh pair of this kind of bus
+            best_pp = max(best_pp, pingpong(n, lambda: LoopbackUdpBus(channel=f"127.0.0.1:{pp_base}", **kw)))
         print(f"{label:<13} {best_s:>11.2f} {best_r:>11.2f} {best_pp:>11.0f}")
     key, body = b"k" * 32, bytes(30)
     tag = best_us(lambda k: [hashlib.blake2s(body, key=key, digest_size=8).digest() for _ in range(k)], 50_000)
     ref = best_us(lambda k: [hmac.digest(key, body, "sha256")[:8] for _ in range(k)], 50_000)
     print(f"tag of a 30-byte datagram: keyed BLAKE2s-64 {tag:.2f} us, hmac-sha256/64 {ref:.2f} us")
-
-
-def _pingpong(a, b, n: int) -> float:
-    stop = threading.Event()
-
-    def echo():
-        while not stop.is_set():
-            m = b.recv(0.1)
-            if m is not None and m.arbitration_id == 0x100:
-                b.send(can.Message(arbitration_id=0x101, data=m.data, is_extended_id=False))
-    t = threading.Thread(target=echo, daemon=True)
-    t.start()
-    ping = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
-    try:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            a.send(ping)
-            while (r := a.recv(2.0)) is not None and r.arbitration_id != 0x101:
-                pass
-        return n / (time.perf_counter() - t0)
-    finally:
-        stop.set()
-        t.join()
 
 
 if __name__ == "__main__":
