@@ -6,7 +6,7 @@ import sys
 from tqdm import tqdm
 
 from hil.study.paper import run_study
-from hil.study.summary import _fmt
+from hil.study.summary import fmt_number
 from hil.argtypes import int_range, out_dir
 from hil.params import Params
 
@@ -56,6 +56,6 @@ def run(args) -> int:
         bar.close()
     s = res["sweep"]
     print(f"wrote {args.out}/results.json, {args.out}/summary.md and figures "
-          f"({res['wall_time_s']:.1f} s); transition T* = {_fmt(s['transition_T'])} s "
-          f"(2x backlash: {_fmt(res['sweep_2x_backlash']['transition_T'])} s)")
+          f"({res['wall_time_s']:.1f} s); transition T* = {fmt_number(s['transition_T'])} s "
+          f"(2x backlash: {fmt_number(res['sweep_2x_backlash']['transition_T'])} s)")
     return 0

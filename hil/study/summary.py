@@ -12,7 +12,8 @@ from hil.study import paper as _paper
 
 
 
-def _fmt(x) -> str:
+def fmt_number(x) -> str:
+    """A transition time or other optional number for a sentence: 3 significant digits, or "none found"."""
     return "none found" if x is None else f"{x:.3g}"
 
 
@@ -172,13 +173,13 @@ def claims(results: dict) -> list[dict]:
         "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono, inputs=tuple(eta),
         note="Non-increasing within 0.5 percentage points between neighbouring sweep points.")
     add("Transition point T* = 0.65 s", "Sec. 5, Fig. 10",
-        f"T* = {_fmt(s1['transition_T'])} s (first sweep point with thrust: {_fmt(s1['transition_T_grid'])} s)",
+        f"T* = {fmt_number(s1['transition_T'])} s (first sweep point with thrust: {fmt_number(s1['transition_T_grid'])} s)",
         s1["transition_T"] is not None and abs(s1["transition_T"] - 0.65) <= 0.1,
         note="T* depends on the amplifiers' speed parameters (the paper says so too, Sec. 5) and on the friction; "
         "the paper gives neither, so our calibrated defaults place T* where they place it. T* is the "
         "smallest T with opposition fraction > 1 %, refined by bisection between sweep points.")
     add("Twice the backlash moves the transition point right", "Sec. 5",
-        f"T* = {_fmt(s1['transition_T'])} s -> {_fmt(s2['transition_T'])} s",
+        f"T* = {fmt_number(s1['transition_T'])} s -> {fmt_number(s2['transition_T'])} s",
         s1["transition_T"] is not None and (s2["transition_T"] is None or s2["transition_T"] > s1["transition_T"]))
     return out
 
