@@ -1,9 +1,8 @@
 """``backlash-hil paper``: the paper's study in one command."""
 from __future__ import annotations
 
-import sys
 
-from tqdm import tqdm
+from hil.commands.run import progress_bar
 
 from hil.study.paper import run_study
 from hil.study.summary import fmt_number
@@ -38,12 +37,7 @@ def run(args) -> int:
         kernel = readings.kernel(args.reading)
     if args.scheduler and args.scheduler != "local" and not args.scheduler.startswith(("tcp://", "tls://")):
         raise ValueError(f"--scheduler must be local or look like tcp://HOST:8786, got {args.scheduler!r}")
-    bar = tqdm(total=1, unit="scenario", file=sys.stderr, desc="paper study")
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+    bar, progress = progress_bar("paper study", unit="scenario")
     try:
         if args.scheduler:
             from hil.study.dask_runner import Cluster

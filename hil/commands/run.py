@@ -72,10 +72,10 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def progress_bar(desc: str):
-    """A tqdm bar on stderr and the ``progress(done, total)`` callback that drives it."""
+def progress_bar(desc: str, unit: str = "cycle"):
+    """A tqdm bar on stderr and the ``progress(done, total)`` callback that drives it (every long command's)."""
     from tqdm import tqdm
-    bar = tqdm(total=1, unit="cycle", unit_scale=True, file=sys.stderr, desc=desc, mininterval=1.0)
+    bar = tqdm(total=1, unit=unit, unit_scale=True, file=sys.stderr, desc=desc, mininterval=1.0)
 
     started: list[bool] = []
 

@@ -1,9 +1,8 @@
 """``backlash-hil tune``: Pareto fronts of the compensators' own parameters, over the robustness set."""
 from __future__ import annotations
 
-import sys
 
-from tqdm import tqdm
+from hil.commands.run import progress_bar
 
 from hil.argtypes import out_dir
 from hil.params import Params
@@ -34,12 +33,7 @@ def run(args) -> int:
     from hil.study.tune import GRIDS, QUICK_GRIDS, tune
     base = Params.load(args.params) if args.params else Params()
     schemes = args.compensator or list(GRIDS)
-    bar = tqdm(total=1, unit="scenario", file=sys.stderr, desc="tune")
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+    bar, progress = progress_bar("tune", unit="scenario")
     try:
         res = tune(base, schemes, args.out, grids=QUICK_GRIDS if args.quick else GRIDS, progress=progress,
                    figure=not args.no_figure, scheduler=args.scheduler)
