@@ -70,7 +70,7 @@ def per_call(k, n: int = 100000) -> dict:
     L = cb.lib()
     f = L.board_step_i64
     ps, pk = C.byref(st), C.byref(st._kc)
-    w1, w2 = C.byref(st, cb._W1), C.byref(st, cb._W2)
+    w1, w2 = C.byref(st, cb.W1_OFFSET), C.byref(st, cb.W2_OFFSET)
     out["raw ctypes call"] = _best(lambda: [f(ps, pk, 1000, 5, w1, w2) for _ in range(n)], 3) / n
     try:
         import cffi

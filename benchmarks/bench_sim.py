@@ -107,7 +107,7 @@ def bench_compile() -> None:
     t0 = time.perf_counter()
     sim.simulate(Params(), n_steps=10)
     warm = time.perf_counter() - t0
-    stats = getattr(sim._batch_kernel, "stats", None)
+    stats = getattr(sim.KERNELS["vec"], "stats", None)   # the kernel simulate() runs
     hits = sum(stats.cache_hits.values()) if stats is not None else -1
     src = "loaded from the on-disk numba cache" if hits > 0 else "compiled in this process"
     print(f"this process: first simulate() call {warm:6.2f} s ({src})")
@@ -536,7 +536,7 @@ def kernel_profile(n_steps: int = 20000) -> None:
     def board_only(M, S, n):
         for k in range(n):
             for b in range(L):
-                M[m.R_W1 * L + b], M[m.R_W2 * L + b] = sim._board(
+                M[m.R_W1 * L + b], M[m.R_W2 * L + b] = sim.batch_board(
                     cc[k] * lsb, M[(m.R_X + m.X_THL) * L + b] + 1e-9 * k, 24, lsb, S, b, C)
     M = m.lanes_array()
     for b in range(L):
@@ -544,7 +544,7 @@ def kernel_profile(n_steps: int = 20000) -> None:
     rk4_only(M.copy(), 2)
     board_only(M.copy(), np.zeros((3, L)), 2)
     t0 = time.perf_counter()
-    sim._batch_kernel_vec(X0, P, C, cc, lsb, 24, 1e-3, 1, out, xend)
+    sim.KERNELS["vec"](X0, P, C, cc, lsb, 24, 1e-3, 1, out, xend)
     t1 = time.perf_counter()
     rk4_only(M.copy(), n_steps)
     t2 = time.perf_counter()

@@ -68,8 +68,9 @@ class BoardStateC(C.Structure):
                 "w1": self.sat_w1, "w2": self.sat_w2}
 
 
-_W1 = BoardStateC.w1.offset
-_W2 = BoardStateC.w2.offset
+#: byte offsets of ``w1`` and ``w2`` in :class:`BoardStateC` (the output pointers of ``board_step_i64``)
+W1_OFFSET = BoardStateC.w1.offset
+W2_OFFSET = BoardStateC.w2.offset
 
 
 def variant() -> str:
@@ -169,7 +170,7 @@ class CBoard:
             c = _I64_MAX if c > 0 else _I64_MIN
         if not _I64_MIN <= l <= _I64_MAX:
             l = _I64_MAX if l > 0 else _I64_MIN
-        self._step(C.byref(st), C.byref(kc), c, l, C.byref(st, _W1), C.byref(st, _W2))
+        self._step(C.byref(st), C.byref(kc), c, l, C.byref(st, W1_OFFSET), C.byref(st, W2_OFFSET))
         return st.w1, st.w2
 
     def run(self, st: BoardStateC, k: BoardCoeffs, phi_c, phi_l, trace: bool = False) -> dict:

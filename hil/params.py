@@ -297,8 +297,8 @@ class Params:
         """Return a copy with some fields replaced: ``replace(plant={"backlash_deg": 0.0})``."""
         kw = {}
         for name, value in sections.items():
-            if name not in _SECTIONS:
-                raise ValueError(f"unknown parameter section {name!r} (known: {', '.join(_SECTIONS)})")
+            if name not in SECTIONS:
+                raise ValueError(f"unknown parameter section {name!r} (known: {', '.join(SECTIONS)})")
             cur = getattr(self, name)
             if isinstance(value, dict):
                 known = [f.name for f in fields(cur)]
@@ -312,7 +312,7 @@ class Params:
 
     # ----- TOML -----
     def to_dict(self) -> dict:
-        return {name: dataclasses.asdict(getattr(self, name)) for name in _SECTIONS}
+        return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
 
     def dumps(self) -> str:
         return tomli_w.dumps(self.to_dict())
@@ -326,8 +326,8 @@ class Params:
         base = base or cls()
         kw = {}
         for sec, values in data.items():
-            if sec not in _SECTIONS:
-                raise ValueError(f"unknown parameter section [{sec}] (known: {', '.join(_SECTIONS)})")
+            if sec not in SECTIONS:
+                raise ValueError(f"unknown parameter section [{sec}] (known: {', '.join(SECTIONS)})")
             if not isinstance(values, dict):
                 raise ValueError(f"parameter section [{sec}] must be a table")
             cur = getattr(base, sec)
@@ -367,7 +367,8 @@ class Params:
             raise ValueError(f"parameter file {p}: {e}") from None
 
 
-_SECTIONS = tuple(f.name for f in fields(Params))
+#: the section names of :class:`Params`, in field order (the TOML tables)
+SECTIONS = tuple(f.name for f in fields(Params))
 
 
 def _check_value(sec: str, name: str, v: Any) -> None:
@@ -382,7 +383,7 @@ def _check_value(sec: str, name: str, v: Any) -> None:
 
 def check_bounds(p: Params) -> None:
     """Refuse a value outside its :data:`BOUNDS` or a violated :data:`CROSS_CHECKS` rule, naming it."""
-    for sec in _SECTIONS:
+    for sec in SECTIONS:
         obj = getattr(p, sec)
         for f in fields(obj):
             _check_value(sec, f.name, getattr(obj, f.name))

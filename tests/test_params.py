@@ -86,14 +86,14 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from hil.params import BOUNDS, CROSS_CHECKS, _SECTIONS  # noqa: E402
+from hil.params import BOUNDS, CROSS_CHECKS, SECTIONS  # noqa: E402
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 
 
 def _numeric_fields():
     p = Params()
-    for sec in _SECTIONS:
+    for sec in SECTIONS:
         for f in dataclasses.fields(getattr(p, sec)):
             v = getattr(getattr(p, sec), f.name)
             if isinstance(v, (int, float)) and not isinstance(v, bool):

@@ -39,7 +39,7 @@ from hil.params import Params
 from hil.sim.reference import reference_coeffs, reference_controller
 
 __all__ = ["SIGNALS", "Trace", "n_steps_for", "guidance_angles", "guidance_counts", "effective_plant",
-           "KERNELS", "simulate_batch", "simulate", "reference_board", "run_loop"]
+           "batch_board", "KERNELS", "register_board", "simulate_batch", "simulate", "reference_board", "run_loop"]
 
 #: Trace columns recorded per sample (in this order in the compiled kernel).
 SIGNALS = ("phi_c", "phi_load", "w_load", "w_m1", "w_m2", "i1", "i2", "u1", "u2",
@@ -125,7 +125,7 @@ def effective_plant(params: Params):
 
 
 @njit(cache=True)
-def _board(phi_c, thl, bits, lsb, S, b, C):
+def batch_board(phi_c, thl, bits, lsb, S, b, C):
     """The float reference board of scenario b: encoder counts of thl, one controller step.
 
     S[3, B] holds the controller states (integrator, lag 1, lag 2), updated in place;
@@ -168,7 +168,7 @@ def _batch_kernel_vec(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
         for k in range(n):
             phi = cc[k] * lsb
             for b in range(L):
-                w1, w2 = _board(phi, M[(m.R_X + m.X_THL) * L + b], bits, lsb, S, b, C_g)
+                w1, w2 = batch_board(phi, M[(m.R_X + m.X_THL) * L + b], bits, lsb, S, b, C_g)
                 M[m.R_W1 * L + b] = w1
                 M[m.R_W2 * L + b] = w2
             m.outputs_lanes(M)
@@ -205,7 +205,7 @@ def _batch_kernel(X0, P, C, cc, lsb, bits, Ts, nsub, out, xend):
         work = np.zeros((5, X0.shape[1]))
         o = np.zeros(6)
         for k in range(n):
-            w1, w2 = _board(cc[k] * lsb, x[m.X_THL], bits, lsb, S, b, C)
+            w1, w2 = batch_board(cc[k] * lsb, x[m.X_THL], bits, lsb, S, b, C)
             m.outputs(x, w1, w2, p, o)
             r = out[b, k]
             r[0] = cc[k] * lsb             # columns in the order of SIGNALS
@@ -233,14 +233,14 @@ def register_board(name: str, board) -> str:
     """Add kernel ``name``: the "vec" kernel's code compiled with another board step (study variants).
 
     ``board(phi_c, thl, bits, lsb, S, b, C) -> (w1, w2)`` is a numba function with the signature
-    of :func:`_board` (S[3, B] its states, C the ReferenceCoeffs rows).  Compiled on first use, not
+    of :func:`batch_board` (S[3, B] its states, C the ReferenceCoeffs rows).  Compiled on first use, not
     cached on disk.  Returns ``name`` (pass it as ``simulate_batch(..., kernel=name)``).
     """
     import types
     if name in ("vec", "scalar"):
         raise ValueError(f"kernel name {name!r} is reserved")
     py = _batch_kernel_vec.py_func
-    fn = types.FunctionType(py.__code__, dict(py.__globals__, _board=board), f"_batch_kernel_{name}")
+    fn = types.FunctionType(py.__code__, dict(py.__globals__, batch_board=board), f"_batch_kernel_{name}")
     KERNELS[name] = njit(nogil=True, error_model="numpy")(fn)
     return name
 

@@ -71,7 +71,7 @@ def conflicts(Y: np.ndarray) -> list[dict]:
     return out
 
 
-class _Scale:
+class UnitScale:
     """Inputs to [0, 1]: log scale for ranges over a decade with a positive lower bound."""
 
     def __init__(self, bounds: dict):
@@ -96,7 +96,7 @@ class _Scale:
             return np.clip(np.where(self.log, np.exp(np.where(self.log, a, 0.0)), a), self.lo, self.hi)
 
 
-def _surrogate_round(sc: _Scale, X: np.ndarray, Y: np.ndarray, seed: int) -> np.ndarray:
+def _surrogate_round(sc: UnitScale, X: np.ndarray, Y: np.ndarray, seed: int) -> np.ndarray:
     """The surrogate's minimiser (one new sample)."""
     from scipy.interpolate import RBFInterpolator
     from scipy.optimize import differential_evolution
@@ -122,7 +122,7 @@ def run(base: Params, out_dir, method: str = "surrogate", bounds: dict | None = 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     b = sens.check_bounds(bounds)
-    sc = _Scale(b)
+    sc = UnitScale(b)
     names = sc.names
     if method not in ("surrogate", "de"):
         raise ValueError(f"unknown method {method!r}; use surrogate or de")

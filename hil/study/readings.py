@@ -39,7 +39,8 @@ READINGS = {
     "one-channel-lag": "channel 1 gets v, channel 2 the lagged branches: v, Lag(p) + Lag(n)",
 }
 DEFAULT = "gated-lag"
-_CODE = {name: j for j, name in enumerate(READINGS)}
+#: reading name -> its code, the ``reading`` argument of :func:`bcd_reading` (index in READINGS)
+READING_CODES = {name: j for j, name in enumerate(READINGS)}
 
 _step = njit(cache=True)(reference.controller_step)
 _counts = njit(cache=True)(encoders.absolute_counts)
@@ -84,7 +85,7 @@ def _clip(w, w_max):
 
 
 def _make_board(code: int):
-    """A batch-kernel board step (signature of hil.sim.loop._board) running reading ``code``."""
+    """A batch-kernel board step (signature of hil.sim.loop.batch_board) running reading ``code``."""
     @njit
     def board(phi_c, thl, bits, lsb, S, b, C):
         cl = _counts(thl, bits)
@@ -110,7 +111,7 @@ def kernel(name: str) -> str:
         raise ValueError(f"unknown reading {name!r}; known: {', '.join(READINGS)}")
     key = f"reading-{name}"
     if key not in loop.KERNELS:
-        loop.register_board(key, _make_board(_CODE[name]))
+        loop.register_board(key, _make_board(READING_CODES[name]))
     return key
 
 

@@ -25,7 +25,7 @@ def _run(code, vs, T, Ts=1e-3):
 def test_T_zero_gives_equal_channels(name):
     """'When the values T1, T2 = 0 are selected ... the signals in the channels will be equal.'"""
     vs = np.random.default_rng(1).normal(0, 1e-3, 2000)
-    th = _run(readings._CODE[name], vs, 0.0)
+    th = _run(readings.READING_CODES[name], vs, 0.0)
     assert np.array_equal(th[:, 0], vs) and np.array_equal(th[:, 1], vs)
 
 
@@ -33,13 +33,13 @@ def test_T_zero_gives_equal_channels(name):
 def test_steady_motion_sums_the_channels(name):
     """'In the mode of steady motion ... the signal in the second channel is close to the first.'"""
     vs = np.concatenate([np.full(3000, -2e-4), np.full(5000, 3e-4)])      # a reversal, then 5 s steady
-    th = _run(readings._CODE[name], vs, 0.2)
+    th = _run(readings.READING_CODES[name], vs, 0.2)
     assert th[-1, 0] == pytest.approx(3e-4, rel=1e-6) and th[-1, 1] == pytest.approx(3e-4, rel=1e-6)
 
 
 def test_readings_differ_at_a_reversal():
     vs = np.concatenate([np.full(3000, -2e-4), np.full(300, 3e-4)])
-    ends = {n: tuple(_run(c, vs, 0.5)[3050]) for n, c in readings._CODE.items()}
+    ends = {n: tuple(_run(c, vs, 0.5)[3050]) for n, c in readings.READING_CODES.items()}
     assert len(set(ends.values())) == len(ends), ends
 
 

@@ -55,7 +55,7 @@ def test_conflicts_are_claims_met_alone_but_never_together():
 
 
 def test_scale_round_trips_inside_the_bounds():
-    sc = cal._Scale(sens.check_bounds())
+    sc = cal.UnitScale(sens.check_bounds())
     X = sc.from_unit(np.random.default_rng(0).random((20, len(sc.names))))
     assert np.all(X >= sc.lo) and np.all(X <= sc.hi)
     assert np.allclose(sc.from_unit(sc.to_unit(X)), X, rtol=1e-12)
