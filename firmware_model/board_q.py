@@ -29,8 +29,9 @@ Formats (all chosen by :func:`compile_board`, documented in docs/fixed-point.md)
 * coefficients are q31 integers with a per-coefficient shift.
 
 Nothing here imports numpy, python-can or anything that does I/O; math and floats
-appear only at compile time (:func:`compile_board` and its input checks), never in the step.  The step never raises for any int32 input:
-out-of-range inputs saturate and are counted in the state.
+appear only at compile time (:func:`compile_board` and its ``_compile_*`` / input-check helpers),
+never in the step.  The step never raises for any int32 input: out-of-range inputs saturate
+and are counted in the state.
 """
 from __future__ import annotations
 
@@ -40,6 +41,10 @@ from .design import (COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_F
                      compensator_code)
 from .fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, Q15_MAX, Q15_ONE, add_mul_shift_rnd_clip, as_int, clip_int,
                          lag_q63, mul_shift_rnd_clip, pi_q63, ssat32, wrap_diff_counts)
+
+__all__ = ["F_MAX", "COEFF_MIN_Q", "COUNTERS", "BoardCoeffs", "CoeffReport", "CompileReport", "compile_board",
+           "fade_bias_q31", "crossfade_bias_q31", "LagStateQ", "lag_init_q31", "lag_step_q31", "BoardStateQ",
+           "board_init", "board_reset", "board_step"]
 
 #: largest fraction of the angle format A (more buys nothing: G * 2^-16 is far below a speed-word LSB)
 F_MAX = 16
@@ -177,9 +182,62 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
     ``x_max = omega_max / (N Kv)`` as in the float reference.
 
     Returns (coeffs, report).  Raises ValueError naming the value and the
-    format when a design value is invalid or a coefficient does not fit.
+    format when a design value is invalid or a coefficient does not fit (the checks run in
+    the order of the steps below, so the first bad value is the one named).
     """
-    import math                      # compile time only: the step path never touches math or float
+    sc = _board_scales(design, gear_ratio, omega_rated, load_encoder_bits, speed_word_fullscale, speed_word_max)
+    frac, a_max_q = _angle_format(sc)
+    ki_q, sx, x_max_q, rep_pi = _compile_integrator(sc, frac)
+    delta_q, rep_delta = _compile_delta(sc, frac)
+    a1_q, a1_s, a2_q, a2_s, rep_lags = _compile_cross_lags(sc, a_max_q)
+    vf_q, kf_q, kf_s, af_q, af_s, rep_fade = _compile_fade(design, sc, frac, delta_q, a_max_q)
+    r_q, r_s, ae_q, ae_s, rep_crossfade = _compile_crossfade(design, sc.Ts, a_max_q)
+    gain_q, gain_s, rep_gain = _compile_gain(sc, frac)
+    coeffs = BoardCoeffs(bits=sc.bits, mode=sc.mode, frac=frac, ki_q=ki_q, ki_shift=sx, x_max_q=x_max_q,
+                         delta_q=delta_q, a1_q=a1_q, a1_shift=a1_s, a2_q=a2_q, a2_shift=a2_s,
+                         gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max,
+                         vf_q=vf_q, kf_q=kf_q, kf_shift=kf_s, af_q=af_q, af_shift=af_s,
+                         r_q=r_q, r_shift=r_s, ae_q=ae_q, ae_shift=ae_s)
+    entries = (*rep_pi, *rep_delta, *rep_lags, *rep_gain, *rep_fade, *rep_crossfade)
+    return coeffs, CompileReport(entries=entries, formats=_formats(coeffs, a_max_q, speed_word_fullscale),
+                                 lsb=_lsbs(sc, frac, a_max_q))
+
+
+@dataclass(frozen=True, slots=True)
+class _Scales:
+    """A checked design in the board's units (compile time only, floats): what every format derives from."""
+    Ts: float               # control period [s]
+    Ti: float               # integral time [s]
+    T1: float               # cross lag time constants [s] (0: unity)
+    T2: float
+    delta_deg: float        # bias displacement [deg, output side]
+    mode: int               # COMP_*
+    bits: int               # load encoder bits b
+    counts_per_rad: float   # load counts per output rad, 2^b / (2 pi)
+    half: int               # half a turn [counts], 2^(b-1)
+    word_lsb: float         # motor speed of one speed word [rad/s]
+    omega_max: float        # clip speed speed_word_max * word_lsb [rad/s]
+    gain: float             # N Kv [1/s]
+    x_max_counts: float     # integrator clamp omega_max / (N Kv) [counts]
+    delta_counts: float     # bias displacement [counts]
+
+
+def _check_wire(load_encoder_bits, speed_word_fullscale, speed_word_max) -> None:
+    """Refuse an encoder width outside 8..30 bits and a speed-word scaling that is not an int16 fact."""
+    b = load_encoder_bits
+    if isinstance(b, bool) or not isinstance(b, int) or not 8 <= b <= 30:
+        raise _bad("load_encoder_bits", b, "must be an integer in 8..30 (theta is q31 counts)")
+    for nm, v in (("speed_word_fullscale", speed_word_fullscale), ("speed_word_max", speed_word_max)):
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= Q15_ONE:
+            raise _bad(nm, v, "must be an integer in 1..2^15 (speed words are int16)")
+    if speed_word_max > Q15_MAX:
+        raise _bad("speed_word_max", speed_word_max, f"does not fit int16 (max {Q15_MAX})")
+
+
+def _board_scales(design: ControllerDesign, gear_ratio: float, omega_rated: float, load_encoder_bits: int,
+                  speed_word_fullscale: int, speed_word_max: int) -> _Scales:
+    """Check the design and the interface facts (ValueError naming the value) and express them in counts."""
+    import math
     if not isinstance(design, ControllerDesign):
         raise _bad("design", type(design).__name__, "must be a ControllerDesign")
     Ts = _finite_pos("controller.Ts [s]", design.Ts)
@@ -190,107 +248,90 @@ def compile_board(design: ControllerDesign, gear_ratio: float, omega_rated: floa
     delta_deg = _finite_pos("controller.delta_deg [deg]", design.delta_deg, allow_zero=True)
     N = _finite_pos("gear_ratio", gear_ratio)
     w_rated = _finite_pos("omega_rated [rad/s]", omega_rated)
-    b = load_encoder_bits
-    if isinstance(b, bool) or not isinstance(b, int) or not 8 <= b <= 30:
-        raise _bad("load_encoder_bits", b, "must be an integer in 8..30 (theta is q31 counts)")
-    for nm, v in (("speed_word_fullscale", speed_word_fullscale), ("speed_word_max", speed_word_max)):
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= Q15_ONE:
-            raise _bad(nm, v, "must be an integer in 1..2^15 (speed words are int16)")
-    if speed_word_max > Q15_MAX:
-        raise _bad("speed_word_max", speed_word_max, f"does not fit int16 (max {Q15_MAX})")
+    _check_wire(load_encoder_bits, speed_word_fullscale, speed_word_max)
     mode = compensator_code(design.compensator)
-
+    b = load_encoder_bits
     counts_per_rad = (1 << b) / (2.0 * math.pi)
-    half = 1 << (b - 1)
-    word_lsb = w_rated / speed_word_fullscale                  # rad/s per speed word
+    word_lsb = w_rated / speed_word_fullscale
     omega_max = speed_word_max * word_lsb
-    gain = N * Kv                                              # 1/s
+    gain = N * Kv
     x_max_counts = omega_max / gain * counts_per_rad
-    delta_counts = math.radians(delta_deg) * counts_per_rad
     if x_max_counts >= INT32_MAX:
         raise _bad("x_max = omega_max/(N Kv)", x_max_counts, "counts does not fit q31 counts: Kv * N too small")
+    return _Scales(Ts=Ts, Ti=Ti, T1=T1, T2=T2, delta_deg=delta_deg, mode=mode, bits=b, counts_per_rad=counts_per_rad,
+                   half=1 << (b - 1), word_lsb=word_lsb, omega_max=omega_max, gain=gain, x_max_counts=x_max_counts,
+                   delta_counts=math.radians(delta_deg) * counts_per_rad)
 
-    # --- angle format A: largest signal = half a turn + x_max (+ delta for bias), + 1 count margin
-    a_max_counts = half + x_max_counts + (delta_counts if mode in (COMP_BIAS, COMP_FADE, COMP_ENVFADE, COMP_CROSSFADE)
-                                          else 0.0) + 1.0
-    frac = None
+
+def _angle_format(sc: _Scales) -> tuple[int, int]:
+    """Angle format A = counts * 2^F: (F, a_max_q), F the largest fraction <= F_MAX for which the largest
+    angle signal, half a turn + x_max (+ delta in the biased modes) + a margin of 1 count, fits q31;
+    a_max_q is that signal in A, rounded up."""
+    import math
+    biased = sc.mode in (COMP_BIAS, COMP_FADE, COMP_ENVFADE, COMP_CROSSFADE)
+    a_max_counts = sc.half + sc.x_max_counts + (sc.delta_counts if biased else 0.0) + 1.0
     for f in range(F_MAX, -1, -1):
         if a_max_counts * 2.0 ** f <= INT32_MAX:
-            frac = f
-            break
-    if frac is None:
-        raise _bad("largest angle signal", a_max_counts, "counts does not fit q31 (angle format A = counts * 2^0):"
-                   " reduce load_encoder_bits or delta")
-    a_max_q = int(math.ceil(a_max_counts * 2.0 ** frac))
+            return f, int(math.ceil(a_max_counts * 2.0 ** f))
+    raise _bad("largest angle signal", a_max_counts, "counts does not fit q31 (angle format A = counts * 2^0):"
+               " reduce load_encoder_bits or delta")
 
-    # --- integrator: q63 accumulator in counts * 2^SX, increment ki_q * theta (q31 x q31)
-    ki = Ts / Ti
+
+def _realised_T(q: int, s: int, Ts: float) -> float:
+    """Time constant [s] realised by the lag coefficient q / 2^s at period Ts [s] (0 for unity)."""
+    import math
+    a = q / 2.0 ** s
+    return 0.0 if a >= 1.0 else -Ts / math.log1p(-a)
+
+
+def _compile_integrator(sc: _Scales, frac: int) -> tuple[int, int, int, list]:
+    """Integrator: ki = Ts/Ti as ki_q / 2^SX (SX > F), the clamp x_max_q [counts * 2^SX]; and their reports.
+
+    The q63 accumulator holds x_max + ki_q * half a turn below 2^62 (its increment is q31 x q31).
+    """
+    ki = sc.Ts / sc.Ti
     ki_q, sx = _quantise("Ts/Ti", ki, "q31 / 2^SX, accumulator q63 counts * 2^SX", 62,
-                         range_ok=lambda s, q: s > frac and x_max_counts * 2.0 ** s + q * half < 2.0 ** 62)
-    x_max_q = int(round(x_max_counts * 2.0 ** sx))
-
-    # --- bias
-    delta_q = int(round(delta_counts * 2.0 ** frac))
-    if delta_q > INT32_MAX:
-        raise _bad("controller.delta_deg", delta_deg, f"does not fit q31 in format A = counts * 2^{frac}")
-
-    # --- lags: q63 accumulator in A * 2^SL; increment a_q * e, |e| <= a_max_q (sign structure)
-    def lag(name: str, T: float) -> tuple[int, int, float]:
-        a = 1.0 if T == 0.0 else 1.0 - math.exp(-Ts / T)
-        q, s = _quantise(name, a, "q31 / 2^SL, accumulator q63 A * 2^SL", 62,
-                         range_ok=lambda s, q: a_max_q * 2.0 ** s + q * a_max_q < 2.0 ** 62)
-        return q, s, a
-    a1_q, a1_s, a1 = lag("lag coefficient a1 = 1-exp(-Ts/T1)", T1)
-    a2_q, a2_s, a2 = lag("lag coefficient a2 = 1-exp(-Ts/T2)", T2)
-    vf_q, kf_q, kf_s, af_q, af_s, fade_rep = _compile_fade(design, counts_per_rad, frac, delta_q, lag)
-    r_f = _finite_pos("controller.r_f [-]", design.r_f, allow_zero=True)
-    if r_f > 1:
-        raise _bad("controller.r_f", r_f, "must be <= 1 (the fade width never exceeds the envelope: q31)")
-    r_q, r_s = _quantise("crossfade width share r_f", r_f, "q31 / 2^SR, product q63", 30)
-    ae_q, ae_s, ae = lag("peak-envelope decay a_E = 1-exp(-Ts/T_E)", _finite_pos("controller.T_E [s]", design.T_E))
-
-    # --- output gain: speed words per A LSB
-    g = gain / (counts_per_rad * 2.0 ** frac) / word_lsb
-    gain_q, gain_s = _quantise("output gain N*Kv [words per A LSB]", g, "q31 / 2^SG", 62)
-
-    coeffs = BoardCoeffs(bits=b, mode=mode, frac=frac, ki_q=ki_q, ki_shift=sx, x_max_q=x_max_q,
-                         delta_q=delta_q, a1_q=a1_q, a1_shift=a1_s, a2_q=a2_q, a2_shift=a2_s,
-                         gain_q=gain_q, gain_shift=gain_s, word_max=speed_word_max,
-                         vf_q=vf_q, kf_q=kf_q, kf_shift=kf_s, af_q=af_q, af_shift=af_s,
-                         r_q=r_q, r_shift=r_s, ae_q=ae_q, ae_shift=ae_s)
-
-    def realised_T(q: int, s: int) -> float:
-        a = q / 2.0 ** s
-        return 0.0 if a >= 1.0 else -Ts / math.log1p(-a)
-
-    ent = [
+                         range_ok=lambda s, q: s > frac and sc.x_max_counts * 2.0 ** s + q * sc.half < 2.0 ** 62)
+    x_max_q = int(round(sc.x_max_counts * 2.0 ** sx))
+    return ki_q, sx, x_max_q, [
         CoeffReport("ki", "-", ki, ki_q / 2.0 ** sx, f"q31 {ki_q} / 2^{sx}"),
-        CoeffReport("Ti", "s", Ti, Ts * 2.0 ** sx / ki_q, "Ts / ki"),
-        CoeffReport("x_max", "counts", x_max_counts, x_max_q / 2.0 ** sx, f"q63 {x_max_q} / 2^{sx}"),
-        CoeffReport("delta", "counts", delta_counts, delta_q / 2.0 ** frac, f"q31 {delta_q} / 2^{frac}"),
+        CoeffReport("Ti", "s", sc.Ti, sc.Ts * 2.0 ** sx / ki_q, "Ts / ki"),
+        CoeffReport("x_max", "counts", sc.x_max_counts, x_max_q / 2.0 ** sx, f"q63 {x_max_q} / 2^{sx}")]
+
+
+def _compile_delta(sc: _Scales, frac: int) -> tuple[int, list]:
+    """Bias displacement delta_q [A] (q31) and its report."""
+    delta_q = int(round(sc.delta_counts * 2.0 ** frac))
+    if delta_q > INT32_MAX:
+        raise _bad("controller.delta_deg", sc.delta_deg, f"does not fit q31 in format A = counts * 2^{frac}")
+    return delta_q, [CoeffReport("delta", "counts", sc.delta_counts, delta_q / 2.0 ** frac,
+                                 f"q31 {delta_q} / 2^{frac}")]
+
+
+def _quantise_lag(name: str, T: float, Ts: float, a_max_q: int) -> tuple[int, int, float]:
+    """Lag coefficient a = 1 - exp(-Ts/T) (1 for T = 0; T, Ts [s]) as (a_q, SL, a).
+
+    The q63 accumulator in A * 2^SL holds a_max_q + a_q * a_max_q below 2^62 (increment a_q * e, |e| <= a_max_q).
+    """
+    import math
+    a = 1.0 if T == 0.0 else 1.0 - math.exp(-Ts / T)
+    q, s = _quantise(name, a, "q31 / 2^SL, accumulator q63 A * 2^SL", 62,
+                     range_ok=lambda s, q: a_max_q * 2.0 ** s + q * a_max_q < 2.0 ** 62)
+    return q, s, a
+
+
+def _compile_cross_lags(sc: _Scales, a_max_q: int) -> tuple[int, int, int, int, list]:
+    """The two lags of the cross scheme (T1, T2; crossfade uses lag 1): (a1_q, SL1, a2_q, SL2) and their reports."""
+    a1_q, a1_s, a1 = _quantise_lag("lag coefficient a1 = 1-exp(-Ts/T1)", sc.T1, sc.Ts, a_max_q)
+    a2_q, a2_s, a2 = _quantise_lag("lag coefficient a2 = 1-exp(-Ts/T2)", sc.T2, sc.Ts, a_max_q)
+    return a1_q, a1_s, a2_q, a2_s, [
         CoeffReport("a1", "-", a1, a1_q / 2.0 ** a1_s, f"q31 {a1_q} / 2^{a1_s}"),
-        CoeffReport("T1", "s", T1, realised_T(a1_q, a1_s), "-Ts / ln(1 - a1)"),
+        CoeffReport("T1", "s", sc.T1, _realised_T(a1_q, a1_s, sc.Ts), "-Ts / ln(1 - a1)"),
         CoeffReport("a2", "-", a2, a2_q / 2.0 ** a2_s, f"q31 {a2_q} / 2^{a2_s}"),
-        CoeffReport("T2", "s", T2, realised_T(a2_q, a2_s), "-Ts / ln(1 - a2)"),
-        CoeffReport("gain", "words/A", g, gain_q / 2.0 ** gain_s, f"q31 {gain_q} / 2^{gain_s}"),
-        *fade_rep(realised_T),
-        CoeffReport("r_f", "-", r_f, r_q / 2.0 ** r_s, f"q31 {r_q} / 2^{r_s}"),
-        CoeffReport("a_E", "-", ae, ae_q / 2.0 ** ae_s, f"q31 {ae_q} / 2^{ae_s}"),
-        CoeffReport("T_E", "s", design.T_E, realised_T(ae_q, ae_s), "-Ts / ln(1 - a_E)"),
-    ]
-    formats = {
-        "theta": f"q31 counts, [-2^{b - 1}, 2^{b - 1})",
-        "A": f"q31 counts * 2^{frac} (v, x, p, n, y1, y2, th1, th2), |.| <= {a_max_q}",
-        "x_acc": f"q63 counts * 2^{sx}, |.| <= {x_max_q}",
-        "lag acc": f"q63 A * 2^{a1_s} / A * 2^{a2_s}",
-        "words": f"int16, +-{speed_word_max}, {speed_word_fullscale} LSB = omega_rated",
-    }
-    lsb = {"count_rad": 1.0 / counts_per_rad, "A_rad": 1.0 / (counts_per_rad * 2.0 ** frac),
-           "word_rad_s": word_lsb, "omega_max_rad_s": omega_max, "a_max_q": a_max_q}
-    return coeffs, CompileReport(entries=tuple(ent), formats=formats, lsb=lsb)
+        CoeffReport("T2", "s", sc.T2, _realised_T(a2_q, a2_s, sc.Ts), "-Ts / ln(1 - a2)")]
 
 
-def _compile_fade(design: ControllerDesign, counts_per_rad: float, frac: int, delta_q: int, lag):
+def _compile_fade(design: ControllerDesign, sc: _Scales, frac: int, delta_q: int, a_max_q: int):
     """Fade coefficients: vf_q (A), kf_q / 2^SF = delta / v_f, the envelope lag af (T_f); and their reports.
 
     kf is quantised against the realised vf_q and delta_q (kf = delta_q / vf_q), so that the bias
@@ -299,25 +340,62 @@ def _compile_fade(design: ControllerDesign, counts_per_rad: float, frac: int, de
     import math
     v_f = _finite_pos("controller.v_f_deg [deg]", design.v_f_deg)
     T_f = _finite_pos("controller.T_f [s]", design.T_f, allow_zero=True)
-    vf_q = int(round(math.radians(v_f) * counts_per_rad * 2.0 ** frac))
+    vf_q = int(round(math.radians(v_f) * sc.counts_per_rad * 2.0 ** frac))
     if not 1 <= vf_q <= INT32_MAX:
         raise _bad("controller.v_f_deg", design.v_f_deg, f"does not fit q31 in format A = counts * 2^{frac} "
                                                        f"(needs 1 <= v_f * 2^{frac} counts <= 2^31 - 1)")
     kf = delta_q / vf_q
     kf_q, kf_s = _quantise("fade slope k_f = delta / v_f", kf, "q31 / 2^SF, product q63", 62,
                            range_ok=lambda s, q: q * vf_q < 2.0 ** 62 and (q * vf_q) / 2.0 ** s < INT32_MAX)
-    af_q, af_s, af = lag("envelope lag coefficient a_f = 1-exp(-Ts/T_f)", T_f)
+    af_q, af_s, af = _quantise_lag("envelope lag coefficient a_f = 1-exp(-Ts/T_f)", T_f, sc.Ts, a_max_q)
+    lsb = 1.0 / 2.0 ** frac
+    b0 = ((kf_q * vf_q) >> kf_s) + (((kf_q * vf_q) >> (kf_s - 1)) & 1)
+    return vf_q, kf_q, kf_s, af_q, af_s, [
+        CoeffReport("v_f", "counts", math.radians(v_f) * sc.counts_per_rad, vf_q * lsb, f"q31 {vf_q} / 2^{frac}"),
+        CoeffReport("k_f", "-", design.delta_deg / v_f, kf_q / 2.0 ** kf_s, f"q31 {kf_q} / 2^{kf_s}"),
+        CoeffReport("delta_f", "counts", math.radians(design.delta_deg) * sc.counts_per_rad, b0 * lsb,
+                    "rnd(k_f v_f) at v = 0"),
+        CoeffReport("a_f", "-", af, af_q / 2.0 ** af_s, f"q31 {af_q} / 2^{af_s}"),
+        CoeffReport("T_f", "s", T_f, _realised_T(af_q, af_s, sc.Ts), "-Ts / ln(1 - a_f)")]
 
-    def report(realised_T) -> list:
-        lsb = 1.0 / 2.0 ** frac
-        b0 = ((kf_q * vf_q) >> kf_s) + (((kf_q * vf_q) >> (kf_s - 1)) & 1)
-        return [CoeffReport("v_f", "counts", math.radians(v_f) * counts_per_rad, vf_q * lsb, f"q31 {vf_q} / 2^{frac}"),
-                CoeffReport("k_f", "-", design.delta_deg / v_f, kf_q / 2.0 ** kf_s, f"q31 {kf_q} / 2^{kf_s}"),
-                CoeffReport("delta_f", "counts", math.radians(design.delta_deg) * counts_per_rad, b0 * lsb,
-                            "rnd(k_f v_f) at v = 0"),
-                CoeffReport("a_f", "-", af, af_q / 2.0 ** af_s, f"q31 {af_q} / 2^{af_s}"),
-                CoeffReport("T_f", "s", T_f, realised_T(af_q, af_s), "-Ts / ln(1 - a_f)")]
-    return vf_q, kf_q, kf_s, af_q, af_s, report
+
+def _compile_crossfade(design: ControllerDesign, Ts: float, a_max_q: int) -> tuple[int, int, int, int, list]:
+    """Crossfade: the width share r_f = r_q / 2^SR (<= 1), the peak-envelope decay a_E (T_E [s]); their reports."""
+    r_f = _finite_pos("controller.r_f [-]", design.r_f, allow_zero=True)
+    if r_f > 1:
+        raise _bad("controller.r_f", r_f, "must be <= 1 (the fade width never exceeds the envelope: q31)")
+    r_q, r_s = _quantise("crossfade width share r_f", r_f, "q31 / 2^SR, product q63", 30)
+    T_E = _finite_pos("controller.T_E [s]", design.T_E)
+    ae_q, ae_s, ae = _quantise_lag("peak-envelope decay a_E = 1-exp(-Ts/T_E)", T_E, Ts, a_max_q)
+    return r_q, r_s, ae_q, ae_s, [
+        CoeffReport("r_f", "-", r_f, r_q / 2.0 ** r_s, f"q31 {r_q} / 2^{r_s}"),
+        CoeffReport("a_E", "-", ae, ae_q / 2.0 ** ae_s, f"q31 {ae_q} / 2^{ae_s}"),
+        CoeffReport("T_E", "s", design.T_E, _realised_T(ae_q, ae_s, Ts), "-Ts / ln(1 - a_E)")]
+
+
+def _compile_gain(sc: _Scales, frac: int) -> tuple[int, int, list]:
+    """Output gain N Kv in speed words per A LSB as gain_q / 2^SG, and its report."""
+    g = sc.gain / (sc.counts_per_rad * 2.0 ** frac) / sc.word_lsb
+    gain_q, gain_s = _quantise("output gain N*Kv [words per A LSB]", g, "q31 / 2^SG", 62)
+    return gain_q, gain_s, [CoeffReport("gain", "words/A", g, gain_q / 2.0 ** gain_s, f"q31 {gain_q} / 2^{gain_s}")]
+
+
+def _formats(k: BoardCoeffs, a_max_q: int, speed_word_fullscale: int) -> dict:
+    """The report's formats of the signals and accumulators, by name."""
+    b = k.bits
+    return {
+        "theta": f"q31 counts, [-2^{b - 1}, 2^{b - 1})",
+        "A": f"q31 counts * 2^{k.frac} (v, x, p, n, y1, y2, th1, th2), |.| <= {a_max_q}",
+        "x_acc": f"q63 counts * 2^{k.ki_shift}, |.| <= {k.x_max_q}",
+        "lag acc": f"q63 A * 2^{k.a1_shift} / A * 2^{k.a2_shift}",
+        "words": f"int16, +-{k.word_max}, {speed_word_fullscale} LSB = omega_rated",
+    }
+
+
+def _lsbs(sc: _Scales, frac: int, a_max_q: int) -> dict:
+    """The physical size of one LSB of each format [rad, rad/s] and the largest angle signal a_max_q [A]."""
+    return {"count_rad": 1.0 / sc.counts_per_rad, "A_rad": 1.0 / (sc.counts_per_rad * 2.0 ** frac),
+            "word_rad_s": sc.word_lsb, "omega_max_rad_s": sc.omega_max, "a_max_q": a_max_q}
 
 
 def fade_bias_q31(a: int, vf: int, kf: int, n: int) -> int:

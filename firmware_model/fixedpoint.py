@@ -29,6 +29,13 @@ purpose carry a different name (``mult_rnd_q31``: rounded, not truncated, produc
 """
 from __future__ import annotations
 
+__all__ = ["INT16_MIN", "INT16_MAX", "INT32_MIN", "INT32_MAX", "INT64_MIN", "INT64_MAX", "Q15_ONE", "Q15_MAX",
+           "as_int", "ssat", "ssat32", "ssat64", "clip_sym", "clip_int",
+           "add_q31", "sub_q31", "mult_q31", "mult_rnd_q31", "shift_q31", "clip_q31", "negate_q31", "abs_q31",
+           "offset_q31", "scale_q31", "add_q15", "sub_q15", "mult_q15", "shift_q15", "clip_q15", "negate_q15",
+           "mul_q31_q63", "add_sat_q63", "mac_q63", "mul_shift_rnd_q63", "asr_q63", "rshift_rnd_q63",
+           "wrap_diff_counts", "lag_q63", "mul_shift_rnd_clip", "pi_q63", "add_mul_shift_rnd_clip"]
+
 # ----------------------------------------------------------------- widths
 # (the hot helpers below spell these limits as literals: a global lookup per comparison
 #  would double their cost in CPython; tests check the literals against these names)

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 from .design import (COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE, COMP_NONE, ControllerDesign,
                      compensator_code)
 
+__all__ = ["TWO_PI", "lag_coeff", "controller_step", "ReferenceCoeffs", "ReferenceController"]
+
 TWO_PI = 2.0 * math.pi
 
 
