@@ -227,18 +227,17 @@ def make_user_rhs(pp):
     return rhs
 
 
-def bench_scipy(window_s: float, our_rate_full: float) -> None:
-    hr(f"4. the same scenario with scipy.integrate.solve_ivp (first {window_s:g} s)")
-    p = Params()
+def scipy_closed_loop(p: Params, n: int, rtol: float, atol: float) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """``n`` periods of the closed loop with solve_ivp(RK45) per period and the float reference board.
+
+    Returns (guidance counts, phi_load [rad] at each period's start, RHS evaluations, wall [s]).
+    """
     pp = sim.effective_plant(p)
     Ts = p.controller.Ts
-    n = int(round(window_s / Ts))
     bits = p.interface.load_encoder_bits
-    lsb = p.interface.load_lsb_rad
     cc = sim.guidance_counts(sim.guidance_angles(p, n), bits)
     board = sim.reference_board(p)           # the float reference board, fresh state
     rhs = make_user_rhs(pp)
-    rtol, atol = 1e-6, 1e-9
     x = np.zeros(10)                          # at rest at zero (model.initial_state, no preload)
     phi_l = np.empty(n)
     nfev = 0
@@ -251,7 +250,18 @@ def bench_scipy(window_s: float, our_rate_full: float) -> None:
             raise RuntimeError(f"solve_ivp failed in period {k}: {s.message}")
         x = s.y[:, -1]
         nfev += s.nfev
-    wall_scipy = time.perf_counter() - t0
+    return cc, phi_l, nfev, time.perf_counter() - t0
+
+
+def bench_scipy(window_s: float, our_rate_full: float) -> None:
+    """4: solve_ivp against the fixed-step model on the first ``window_s`` s: speed and same physics."""
+    hr(f"4. the same scenario with scipy.integrate.solve_ivp (first {window_s:g} s)")
+    p = Params()
+    Ts = p.controller.Ts
+    n = int(round(window_s / Ts))
+    lsb = p.interface.load_lsb_rad
+    rtol, atol = 1e-6, 1e-9
+    cc, phi_l, nfev, wall_scipy = scipy_closed_loop(p, n, rtol, atol)
     rate_scipy = n * Ts / wall_scipy
     # ours on the same window
     walls = []
@@ -350,12 +360,9 @@ def plant_run(x0, w, h, n, p):
     return out
 
 
-def bench_step() -> None:
-    hr("5. step justification")
-    base = Params()
+def step_closed_loop(base: Params) -> None:
+    """5a: whole closed-loop scenarios at h = Ts / substeps; metrics at 1 ms against 0.1 ms."""
     Ts = base.controller.Ts
-    pp = base.plant
-    # ---- 5a closed loop at h = Ts / substeps
     names = [("default (cross T=0.2 s)", base), ("none", hil.study.paper.scenario(base, "none")),
              ("cross T=1 s", hil.study.paper.scenario(base, "cross", T=1.0))]
     subs = (1, 2, 4, 10)
@@ -391,8 +398,33 @@ def bench_step() -> None:
            f"(tol {100 * TOL_ERR_RMS_REL:g} %, {TOL_ETA:g}, {TOL_OPP:g})",
            worst["err"] <= TOL_ERR_RMS_REL and worst["eta"] <= TOL_ETA and worst["opp"] <= TOL_OPP)
 
-    # ---- 5b plant alone, held speed references
-    p = m.pack_params(pp)
+
+def plant_step_check(x0, x_op, w, h, ref, h_ref, T_run, T_pert, di0, p):
+    """One step size h for 5b: (finite, max |i1 - i1 at h_ref| [A], growth of a di0 [A] kick on i1).
+
+    ``ref``: the run from ``x0`` at ``h_ref``; the kick is given at ``x_op`` and followed ``T_pert`` s.
+    """
+    n = int(T_run / h + 1e-9)
+    with np.errstate(all="ignore"):
+        tr = plant_run(x0, w, h, n, p)
+        tj = np.arange(1, n + 1) * h
+        ir = np.interp(tj, np.arange(1, len(ref) + 1) * h_ref, ref[:, m.X_I1])
+        di = np.nanmax(np.abs(tr[:, m.X_I1] - ir))
+        npert = int(T_pert / h + 1e-9)
+        xk = x_op.copy()
+        xk[m.X_I1] += di0
+        a = plant_run(x_op, w, h, npert, p)
+        b = plant_run(xk, w, h, npert, p)
+        last = max(3, int(0.02 / h))
+        g = np.nanmax(np.abs(b[-last:, m.X_I1] - a[-last:, m.X_I1])) / di0
+    return bool(np.isfinite(tr).all()), di, g
+
+
+def step_plant_alone(pp, p) -> tuple[dict, list]:
+    """5b: the plant with held speed references over RK4 steps h = 1 .. 10 ms.
+
+    Returns (first unstable h [ms] by regime label, [(label, operating state, w [rad/s])]).
+    """
     h_ref = 1e-4
     regimes = [("A: 1 % rated speed step (speed loop linear, both gears in contact)", 0.01, 2.0),
                ("B: rated speed step (current limit active, both gears in contact)", 1.0, 0.5)]
@@ -413,28 +445,17 @@ def bench_step() -> None:
         print(f"    {label}")
         print(f"      {'h [ms]':>7s} {'finite':>6s} {'max|di1| [A]':>13s} {'growth':>10s}")
         for hms in hs_ms:
-            h = hms * 1e-3
-            n = int(T_run / h + 1e-9)
-            with np.errstate(all="ignore"):
-                tr = plant_run(x0, w, h, n, p)
-                tj = np.arange(1, n + 1) * h
-                ir = np.interp(tj, np.arange(1, len(ref) + 1) * h_ref, ref[:, m.X_I1])
-                di = np.nanmax(np.abs(tr[:, m.X_I1] - ir))
-                npert = int(T_pert / h + 1e-9)
-                xk = x_op.copy()
-                xk[m.X_I1] += di0
-                a = plant_run(x_op, w, h, npert, p)
-                b = plant_run(xk, w, h, npert, p)
-                last = max(3, int(0.02 / h))
-                g = np.nanmax(np.abs(b[-last:, m.X_I1] - a[-last:, m.X_I1])) / di0
-            finite = bool(np.isfinite(tr).all())
+            finite, di, g = plant_step_check(x0, x_op, w, hms * 1e-3, ref, h_ref, T_run, T_pert, di0, p)
             unstable = (not finite) or not (g <= 1.0)
             if unstable and label not in onset:
                 onset[label] = hms
             print(f"      {hms:7g} {str(finite):>6s} {di:13.3g} {g:10.3g}{'  UNSTABLE' if unstable else ''}")
         print(f"      -> first unstable h: {onset.get(label, 'none up to 10')} ms")
+    return onset, eig_points
 
-    # ---- 5c eigenvalues and RK4 limits
+
+def step_eigenvalues(pp, p, eig_points) -> None:
+    """5c: RK4 limits from the current-loop pole and the eigenvalues at the operating points."""
     lam_c = -pp.current_loop_rad_s
     print("\n5c. RK4 stability limits h_max = 2.785/|lambda| (real lambda); complex: bound along the ray")
     print(f"    current-loop pole lambda = -current_loop_rad_s = {lam_c:g} 1/s -> h_max = "
@@ -452,7 +473,12 @@ def bench_step() -> None:
               ", ".join(f"{e.real:.1f}{e.imag:+.1f}j" if abs(e.imag) > 1e-6 else f"{e.real:.1f}" for e in ev[:6]))
         print(f"       fastest |lambda| = {abs(ev[0]):.1f} -> 2.785/|lambda| = {RK4_REAL_LIMIT / abs(ev[0]) * 1e3:.2f} ms; "
               f"binding eigenvalue {ev[jmin].real:.1f}{ev[jmin].imag:+.1f}j -> h_max = {lims[jmin] * 1e3:.2f} ms")
-    # ---- 5d where h = 1 ms is least accurate (pointwise, not stability)
+
+
+def step_pointwise(base: Params) -> None:
+    """5d: where h = Ts is least accurate (pointwise, not stability), with and without Coulomb friction."""
+    Ts = base.controller.Ts
+    pp = base.plant
     n_acc = int(round(12.0 / Ts))
     print(f"\n5d. pointwise accuracy of h = Ts: max |phi_load(h={Ts * 1e3:g} ms) - phi_load(h={Ts / 20 * 1e3:g} ms)| "
           f"over the first {n_acc * Ts:g} s (the first load reversal is at ~8.6 s)")
@@ -464,7 +490,19 @@ def bench_step() -> None:
         b = sim.simulate(pv.replace(sim={"substeps": 20}), n_steps=n_acc)
         d = np.abs(a.phi_load - b.phi_load) * MDEG
         print(f"    {label:40s} {d.max():.2e} mdeg at t = {a.t[np.argmax(d)]:.3f} s")
-    h_used = Ts / base.sim.substeps
+
+
+def bench_step() -> None:
+    """5: the step justification (closed loop, plant alone, eigenvalues, pointwise accuracy)."""
+    hr("5. step justification")
+    base = Params()
+    pp = base.plant
+    step_closed_loop(base)
+    p = m.pack_params(pp)
+    onset, eig_points = step_plant_alone(pp, p)
+    step_eigenvalues(pp, p, eig_points)
+    step_pointwise(base)
+    h_used = base.controller.Ts / base.sim.substeps
     first = min(onset.values()) if onset else math.inf
     margin = first * 1e-3 / h_used
     print(f"\n    measured onset (plant alone): {first} ms; step used h = Ts/substeps = {h_used * 1e3:g} ms "

@@ -96,26 +96,23 @@ def _scen(results: dict, prefix: str) -> dict:
     return next(s for s in results["scenarios"] if s["name"].startswith(prefix))
 
 
-def claims(results: dict) -> list[dict]:
-    ideal = _scen(results, "ideal")["metrics"]
-    none = _scen(results, "none")["metrics"]
-    bias_s = _scen(results, "bias")
-    bias = bias_s["metrics"]
-    c02 = _scen(results, "cross T=0.2 s")["metrics"]
-    c10 = _scen(results, "cross T=1 s")["metrics"]
-    s1, s2 = results["sweep"], results["sweep_2x_backlash"]
-    eta = s1["eta_el"]
-    mono = all(b <= a + 0.005 for a, b in zip(eta, eta[1:]))
-    out = []
+class _Rows:
+    """The claim rows in table order; :meth:`add` computes each row's verdict."""
 
-    def add(claim, paper, ours, ok, note="", inputs=()):
+    def __init__(self):
+        self.rows: list[dict] = []
+
+    def add(self, claim, paper, ours, ok, note="", inputs=()):
         """``inputs``: the numbers the test reads; a NaN or missing one makes the verdict "not computable"."""
         if not _finite(*inputs):
             verdict = NOT_COMPUTABLE
         else:
             verdict = "reproduced" if ok is True else ("not reproduced" if ok is False else ok)
-        out.append({"claim": claim, "paper": paper, "ours": ours, "verdict": verdict, "note": note})
+        self.rows.append({"claim": claim, "paper": paper, "ours": ours, "verdict": verdict, "note": note})
 
+
+def _backlash_claim(add, ideal: dict, none: dict) -> None:
+    """What the backlash does to the uncompensated drive (Sec. 2)."""
     add("Backlash degrades the tracking against the ideal drive",
         "Sec. 2, Fig. 2 (qualitative)",
         f"max error {none['err_max_mdeg']:.1f} vs {ideal['err_max_mdeg']:.1f} mdeg; residual "
@@ -125,6 +122,11 @@ def claims(results: dict) -> list[dict]:
         inputs=(none["err_max_mdeg"], ideal["err_max_mdeg"], none["residual_mdeg"], ideal["residual_mdeg"]),
         note="RMS error is dominated by the loop's tracking lag and barely changes; the backlash shows in the "
         "peak error, the residual self-oscillation and the standstill limit cycle.")
+
+
+def _bias_claims(add, ideal: dict, bias_s: dict) -> None:
+    """The bias (displacement signal) scheme against the ideal drive (Fig. 6, Sec. 6)."""
+    bias = bias_s["metrics"]
     add("Bias (displacement signals) restores dynamics close to the ideal drive",
         "Fig. 6a",
         f"delta = {bias_s['delta_deg']:g} deg: max error {bias['err_max_mdeg']:.1f} mdeg (ideal "
@@ -150,6 +152,10 @@ def claims(results: dict) -> list[dict]:
         bias["eta_el"] <= 0.40, inputs=(bias["eta_el"],),
         note="The bias level is the smallest on our grid without self-oscillation (docs/paper-study.md); "
         "a larger delta lowers eta_el further (see the other bias scenarios).")
+
+
+def _cross_fast_claims(add, bias: dict, c02: dict) -> None:
+    """The cross scheme at T = 0.2 s: thrust torques and efficiency (Fig. 7, Conclusion 3)."""
     add("Cross, T = 0.2 s: no thrust torques",
         "Fig. 7b", f"opposition fraction {100 * c02['opp_fraction']:.2f} % (threshold 1 %)",
         not c02["thrust_torques"], inputs=(c02["opp_fraction"],))
@@ -159,7 +165,10 @@ def claims(results: dict) -> list[dict]:
     add("Cross, T = 0.2 s: efficiency about two times that of the bias scheme",
         "Conclusion 3", f"ratio {c02['eta_el'] / bias['eta_el']:.2f}", c02["eta_el"] >= 1.8 * bias["eta_el"],
         inputs=(c02["eta_el"], bias["eta_el"]))
-    _cross_accuracy_claims(add, ideal, none, c02, c10)
+
+
+def _cross_slow_claims(add, c10: dict) -> None:
+    """The cross scheme at T = 1 s: thrust torques and efficiency (Fig. 8)."""
     add("Cross, T = 1.0 s: thrust torques in almost the entire range",
         "Fig. 8b", f"opposition fraction {100 * c10['opp_fraction']:.1f} % of the steady window",
         True if c10["opp_fraction"] > 0.5 else ("partially" if c10["thrust_torques"] else False),
@@ -169,6 +178,12 @@ def claims(results: dict) -> list[dict]:
         note="Our thrust torques at T = 1 s are smaller than the paper's: the amplifiers' speed-loop gain and "
         "the friction (not given in the paper, calibrated here) set how strongly the lagged channel "
         "pushes against the other; we did not tune them to match.")
+
+
+def _sweep_claims(add, s1: dict, s2: dict) -> None:
+    """The sweep over T: efficiency trend and the transition point, at the default and twice the backlash."""
+    eta = s1["eta_el"]
+    mono = all(b <= a + 0.005 for a, b in zip(eta, eta[1:]))
     add("Efficiency does not increase with T", "Fig. 9",
         "eta_el(T) = " + ", ".join(f"{100 * e:.0f}" for e in eta) + " %", mono, inputs=tuple(eta),
         note="Non-increasing within 0.5 percentage points between neighbouring sweep points.")
@@ -181,7 +196,23 @@ def claims(results: dict) -> list[dict]:
     add("Twice the backlash moves the transition point right", "Sec. 5",
         f"T* = {fmt_number(s1['transition_T'])} s -> {fmt_number(s2['transition_T'])} s",
         s1["transition_T"] is not None and (s2["transition_T"] is None or s2["transition_T"] > s1["transition_T"]))
-    return out
+
+
+def claims(results: dict) -> list[dict]:
+    """The rows of summary.md: claim, where in the paper, our numbers, verdict, note."""
+    ideal = _scen(results, "ideal")["metrics"]
+    none = _scen(results, "none")["metrics"]
+    bias_s = _scen(results, "bias")
+    c02 = _scen(results, "cross T=0.2 s")["metrics"]
+    c10 = _scen(results, "cross T=1 s")["metrics"]
+    rows = _Rows()
+    _backlash_claim(rows.add, ideal, none)
+    _bias_claims(rows.add, ideal, bias_s)
+    _cross_fast_claims(rows.add, bias_s["metrics"], c02)
+    _cross_accuracy_claims(rows.add, ideal, none, c02, c10)
+    _cross_slow_claims(rows.add, c10)
+    _sweep_claims(rows.add, results["sweep"], results["sweep_2x_backlash"])
+    return rows.rows
 
 
 def write_summary(path: Path, results: dict) -> None:
