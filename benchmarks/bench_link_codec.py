@@ -20,7 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "serial"))
 
-from hil.serial import link as sl  # noqa: E402
+from hil.serial.framing import (Frame, cobs_decode, cobs_encode, crc16_ccitt_false, decode_frame,  # noqa: E402
+                                encode_frame)
+from hil.serial.link import MessageType  # noqa: E402
 from test_link_libraries import ref_cobs_decode, ref_cobs_encode, ref_crc16  # noqa: E402
 
 _T = [0] * 256
@@ -47,23 +49,23 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200_000, help="calls per repeat")
     a = ap.parse_args(argv)
-    frame = sl.Frame(int(sl.MessageType.FEEDBACK), 5, 9, bytes((0x3C, 0x05, 0, 0x10, 0x27, 0, 0)))
-    wire = sl.encode_frame(frame)
+    frame = Frame(int(MessageType.FEEDBACK), 5, 9, bytes((0x3C, 0x05, 0, 0x10, 0x27, 0, 0)))
+    wire = encode_frame(frame)
     block = wire[1:-1]
-    raw = sl.cobs_decode(block)
-    assert len(raw) == 13 and ref_cobs_encode(raw) == sl.cobs_encode(raw) == block
-    assert table_crc16(raw[:-2]) == ref_crc16(raw[:-2]) == sl.crc16_ccitt_false(raw[:-2])
+    raw = cobs_decode(block)
+    assert len(raw) == 13 and ref_cobs_encode(raw) == cobs_encode(raw) == block
+    assert table_crc16(raw[:-2]) == ref_crc16(raw[:-2]) == crc16_ccitt_false(raw[:-2])
     rows = [
-        ("COBS encode 13 B", lambda: ref_cobs_encode(raw), lambda: sl.cobs_encode(raw)),
-        ("COBS decode 14 B", lambda: ref_cobs_decode(block), lambda: sl.cobs_decode(block)),
-        ("CRC-16 11 B", lambda: table_crc16(raw[:-2]), lambda: sl.crc16_ccitt_false(raw[:-2])),
+        ("COBS encode 13 B", lambda: ref_cobs_encode(raw), lambda: cobs_encode(raw)),
+        ("COBS decode 14 B", lambda: ref_cobs_decode(block), lambda: cobs_decode(block)),
+        ("CRC-16 11 B", lambda: table_crc16(raw[:-2]), lambda: crc16_ccitt_false(raw[:-2])),
     ]
     print(f"{'':18s} {'hand-written':>13s} {'library':>9s} {'ratio':>6s}   (us per call, best of 5 x {a.n})")
     for name, hand, lib in rows:
         th, tl = per_call_us(hand, a.n), per_call_us(lib, a.n)
         print(f"{name:18s} {th:13.3f} {tl:9.3f} {th / tl:5.1f}x")
-    print(f"{'frame encode':18s} {'':13s} {per_call_us(lambda: sl.encode_frame(frame), a.n):9.3f}")
-    print(f"{'frame decode':18s} {'':13s} {per_call_us(lambda: sl.decode_frame(block), a.n):9.3f}")
+    print(f"{'frame encode':18s} {'':13s} {per_call_us(lambda: encode_frame(frame), a.n):9.3f}")
+    print(f"{'frame decode':18s} {'':13s} {per_call_us(lambda: decode_frame(block), a.n):9.3f}")
     return 0
 
 

@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.params import Params  # noqa: E402
 from hil.serial import firmware as fw  # noqa: E402
-from hil.serial import link as sl  # noqa: E402
+from hil.serial.link import MessageType  # noqa: E402
+from hil.serial.stream import FrameEncoder, StreamDecoder  # noqa: E402
 from hil.serial.qemu import QemuBoard  # noqa: E402
 
 
@@ -55,7 +56,7 @@ def boot(n: int) -> dict:
     for _ in range(n):
         q = QemuBoard(img.elf).start()
         s = _connect(q)
-        _wait(s, sl.StreamDecoder(), (sl.MessageType.HELLO,))
+        _wait(s, StreamDecoder(), (MessageType.HELLO,))
         ts.append(time.perf_counter() - q.t_spawn)
         s.close()
         q.stop()
@@ -68,8 +69,8 @@ def uart_cost(zeros: int = 2000, rounds: int = 200) -> dict:
     img = fw.build_image(Params())
     q = QemuBoard(img.elf).start()
     s = _connect(q)
-    dec, enc = sl.StreamDecoder(), sl.FrameEncoder()
-    _wait(s, dec, (sl.MessageType.HELLO,))
+    dec, enc = StreamDecoder(), FrameEncoder()
+    _wait(s, dec, (MessageType.HELLO,))
     req = enc.encode(0x71, bytes(16))
     t_req, t_big = [], []
     for i in range(rounds):
@@ -183,7 +184,7 @@ def fuzz(n: int) -> list[dict]:
     s = lf.make_stream(n, seed=99)
     t_gen = time.perf_counter() - t0
     out = []
-    for name, dec in (("python", sl.StreamDecoder()), ("c", CStreamDecoder())):
+    for name, dec in (("python", StreamDecoder()), ("c", CStreamDecoder())):
         t0 = time.perf_counter()
         got = []
         for i in range(0, len(s.wire), 65536):

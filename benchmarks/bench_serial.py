@@ -35,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.serial import link as sl               # noqa: E402
+from hil.serial.budget import baud_budget               # noqa: E402
 from hil.bench.harness import run_in_process          # noqa: E402
 from hil.params import Params                   # noqa: E402
 from hil.serial.board import run_serial_in_process  # noqa: E402
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     params = Params()
     kinds = args.kinds.split(",")
-    print(sl.baud_budget(params.controller.Ts).format())
+    print(baud_budget(params.controller.Ts).format())
     print(f"\nlockstep, {args.cycles} cycles per run, {args.repeat} rounds, Ts = {params.controller.Ts * 1e3:g} ms")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

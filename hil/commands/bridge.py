@@ -50,13 +50,13 @@ def setup_logging(log_file: str | None) -> None:
 
 
 def run(args) -> int:
-    from hil.serial import link as sl
+    from hil.serial.budget import baud_budget
     from hil.params import Params
     from hil.serial.bridge import Bridge, SerialBus
     from hil.wire.transport import bus_from_args
 
     params = Params.load(args.params) if args.params else Params()
-    budget = sl.baud_budget(params.controller.Ts)
+    budget = baud_budget(params.controller.Ts)
     if args.budget:
         print(budget.format(args.baud))
         return 0

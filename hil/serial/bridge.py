@@ -35,7 +35,12 @@ from dataclasses import dataclass, field
 import can
 import serial
 
-from hil.serial import link as sl
+from hil.serial.budget import baud_budget
+from hil.serial.framing import DELIMITER, LINK_VERSION, MAX_PAYLOAD
+from hil.serial.link import DOWN, UP, LinkMap, MessageType
+from hil.serial.link import ROLE_BOARD as HELLO_ROLE_BOARD
+from hil.serial.link import ROLE_HOST as HELLO_ROLE_HOST
+from hil.serial.stream import FrameEncoder, StreamDecoder
 
 log = logging.getLogger("hil.serial.bridge")
 
@@ -285,13 +290,13 @@ class SerialBus(can.BusABC):
     """
 
     def __init__(self, channel: str | None = None, *, role: str = ROLE_HOST, baudrate: int | None = None,
-                 port=None, link: sl.LinkMap | None = None, reconnect_s: float = 0.2, wait: bool = False,
+                 port=None, link: LinkMap | None = None, reconnect_s: float = 0.2, wait: bool = False,
                  write_timeout: float = 0.1, lead_delimiter: bool = True, **kwargs):
         if role not in (ROLE_HOST, ROLE_BOARD):
             raise ValueError(f"role must be {ROLE_HOST!r} or {ROLE_BOARD!r}, got {role!r}")
         if channel is None and port is None:
             raise ValueError("SerialBus needs a port URL (channel) or an open port")
-        self.link = link or sl.LinkMap()
+        self.link = link or LinkMap()
         self.role = role
         self.url = channel if channel is not None else getattr(port, "name", repr(port))
         self.baudrate = int(baudrate) if baudrate is not None else default_baud()
@@ -302,10 +307,10 @@ class SerialBus(can.BusABC):
         # UART the leading delimiter ends idle-line noise so that it costs no frame (docs/serial-link.md).
         self.lead_delimiter = bool(lead_delimiter)
         self.channel_info = f"serial {self.url} ({role} side, {self.baudrate} baud)"
-        self._tx_dir, self._rx_dir = (sl.DOWN, sl.UP) if role == ROLE_HOST else (sl.UP, sl.DOWN)
-        self._hello_role = sl.ROLE_HOST if role == ROLE_HOST else sl.ROLE_BOARD
-        self.decoder = sl.StreamDecoder()
-        self.encoder = sl.FrameEncoder()
+        self._tx_dir, self._rx_dir = (DOWN, UP) if role == ROLE_HOST else (UP, DOWN)
+        self._hello_role = HELLO_ROLE_HOST if role == ROLE_HOST else HELLO_ROLE_BOARD
+        self.decoder = StreamDecoder()
+        self.encoder = FrameEncoder()
         self.port_stats = PortStats()
         self._rxq: deque = deque()
         self._lock = threading.Lock()          # guards port swaps and writes
@@ -339,7 +344,7 @@ class SerialBus(can.BusABC):
         if self._down_since is not None:
             log.warning("serial %s: reconnected after %.2f s", self.url, time.perf_counter() - self._down_since)
             self._down_since = None
-        self._write(sl.DELIMITER + self.encoder.hello(self._hello_role))
+        self._write(DELIMITER + self.encoder.hello(self._hello_role))
 
     def _try_open(self) -> bool:
         self._next_try = time.perf_counter() + self.reconnect_s
@@ -381,7 +386,7 @@ class SerialBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         e = self.link.by_id.get(msg.arbitration_id)
         if e is None or e.direction != self._tx_dir or msg.is_extended_id or msg.is_remote_frame \
-                or msg.is_error_frame or len(msg.data) > sl.MAX_PAYLOAD:
+                or msg.is_error_frame or len(msg.data) > MAX_PAYLOAD:
             self.port_stats.tx_unmapped += 1
             return
         self.send_raw(e.mtype, bytes(msg.data))
@@ -461,17 +466,17 @@ class SerialBus(can.BusABC):
         t = time.perf_counter()
         for f in self.decoder.feed(data):
             self.encoder.ack = f.seq
-            if f.type == sl.MessageType.HELLO:
-                if len(f.payload) < 1 or f.payload[0] != sl.LINK_VERSION:
+            if f.type == MessageType.HELLO:
+                if len(f.payload) < 1 or f.payload[0] != LINK_VERSION:
                     self.port_stats.rx_bad_hello += 1
                     log.warning("serial %s: HELLO of link version %s (this side speaks %d); ignored",
-                                self.url, f.payload[:1].hex() or "?", sl.LINK_VERSION)
+                                self.url, f.payload[:1].hex() or "?", LINK_VERSION)
                     continue
                 log.info("serial %s: peer (re)started (HELLO, seq %d)", self.url, f.seq)
                 if self.on_hello is not None:
                     self.on_hello(f)
                 continue
-            if f.type == sl.MessageType.DIAG and self.role == ROLE_HOST and f.payload:
+            if f.type == MessageType.DIAG and self.role == ROLE_HOST and f.payload:
                 self.diag_pages[f.payload[0]] = bytes(f.payload[1:])    # the PIL firmware's figures
                 self.diag_frames += 1
                 continue
@@ -509,7 +514,7 @@ def default_baud(period_s: float | None = None) -> int:
     if period_s is None:
         from hil.params import Params
         period_s = Params().controller.Ts
-    return sl.baud_budget(period_s).baud
+    return baud_budget(period_s).baud
 
 
 def serial_bus(url: str, role: str = ROLE_HOST, **kwargs) -> SerialBus:
@@ -580,10 +585,10 @@ class Bridge:
         self._board_seen = False
         self._last_up = time.perf_counter()
         self._last_down_fb = 0.0
-        self._cmd_id = link.link.by_type[sl.MessageType.COMMAND].frame_id
-        self._fb_id = link.link.by_type[sl.MessageType.FEEDBACK].frame_id
+        self._cmd_id = link.link.by_type[MessageType.COMMAND].frame_id
+        self._fb_id = link.link.by_type[MessageType.FEEDBACK].frame_id
         if forward is not None:
-            names = {e.name: e.frame_id for e in link.link.entries(sl.DOWN)}
+            names = {e.name: e.frame_id for e in link.link.entries(DOWN)}
             unknown = set(forward) - set(names)
             if unknown:
                 raise ValueError(f"forward: {sorted(unknown)} are not messages the link sends to the board")
@@ -613,7 +618,7 @@ class Bridge:
         if self.stats.silent_since is not None:
             log.warning("bridge: board answering again after %.3f s", t - self.stats.silent_since)
             self.stats.silent_since = None
-        if frame.type == sl.MessageType.COMMAND and len(frame.payload) >= 2:
+        if frame.type == MessageType.COMMAND and len(frame.payload) >= 2:
             t0 = self._fb_sent.pop(frame.payload[1] >> 4, None)     # CMD_Tag echoes FB_Tag (DBC)
             if t0 is not None:
                 self.stats.latency_board.add(t - t0)
@@ -639,7 +644,7 @@ class Bridge:
                 self._check_silence(now)
                 continue
             e = by_id.get(msg.arbitration_id)
-            if e is None or e.direction != sl.DOWN or msg.is_extended_id or msg.is_remote_frame \
+            if e is None or e.direction != DOWN or msg.is_extended_id or msg.is_remote_frame \
                     or msg.is_error_frame:
                 st.ignored += 1
                 continue

@@ -17,7 +17,8 @@ import ctypes
 import functools
 from pathlib import Path
 
-from . import link as sl
+from .framing import Frame
+from .stream import LinkStats
 
 LINK_DIR = Path(__file__).resolve().parents[2] / "firmware_model" / "c" / "link"
 SOURCES = (LINK_DIR / "link.c", LINK_DIR / "link_host.c")
@@ -67,11 +68,11 @@ class CStreamDecoder:
         self._stats = ctypes.cast(self.lib.link_rx_stats(self._rx), ctypes.POINTER(_Stats))
 
     @property
-    def stats(self) -> sl.LinkStats:
+    def stats(self) -> LinkStats:
         s = self._stats.contents
-        return sl.LinkStats(**{f: int(getattr(s, f)) for f in STATS_FIELDS})
+        return LinkStats(**{f: int(getattr(s, f)) for f in STATS_FIELDS})
 
-    def feed(self, chunk: bytes | bytearray | memoryview) -> list[sl.Frame]:
+    def feed(self, chunk: bytes | bytearray | memoryview) -> list[Frame]:
         data = bytes(chunk)
         cap = 10 * len(data) + 80
         out = ctypes.create_string_buffer(cap)
@@ -83,7 +84,7 @@ class CStreamDecoder:
         frames, i = [], 0
         for _ in range(n):
             t, seq, ack, ln = raw[i], raw[i + 1], raw[i + 2], raw[i + 3]
-            frames.append(sl.Frame(t, seq, ack, raw[i + 4:i + 4 + ln]))
+            frames.append(Frame(t, seq, ack, raw[i + 4:i + 4 + ln]))
             i += 4 + ln
         return frames
 

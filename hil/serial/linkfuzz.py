@@ -30,26 +30,28 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass, field
 
-from . import link as sl
+from .framing import MAX_PAYLOAD, Frame, encode_frame
+from .link import MessageType
+from .stream import REPLAY_WINDOW, FrameEncoder
 
 MUTATIONS = ("clean", "drop_last", "truncate", "duplicate", "bitflip", "burst", "drop_byte", "insert",
              "garbage", "lost")
 #: relative weights of the mutations (the defect case and bit flips are the interesting ones)
 WEIGHTS = (30, 12, 8, 10, 15, 5, 5, 5, 5, 5)
-_TYPES = [int(t) for t in sl.MessageType if t != sl.MessageType.HELLO]
+_TYPES = [int(t) for t in MessageType if t != MessageType.HELLO]
 
 
 @dataclass
 class FuzzStream:
     """A fuzzed byte stream and what was sent (see the module docstring)."""
     wire: bytes
-    sent: list[sl.Frame]
+    sent: list[Frame]
     mutation: list[str]                               # per sent frame
     counts: dict[str, int] = field(default_factory=dict)
 
 
 def _payload(rng: random.Random) -> bytes:
-    n = rng.choice((0, 1, 2, 4, 6, 7, 8, 8, 8, rng.randint(0, sl.MAX_PAYLOAD)))
+    n = rng.choice((0, 1, 2, 4, 6, 7, 8, 8, 8, rng.randint(0, MAX_PAYLOAD)))
     if rng.random() < 0.2:                            # many zeros: exercises the COBS codes
         return bytes(rng.choice((0, 0, 0, rng.randint(1, 255))) for _ in range(n))
     return rng.randbytes(n)
@@ -79,17 +81,17 @@ def _mutate(rng: random.Random, w: bytes, kind: str) -> bytes:
 def make_stream(n: int, seed: int = 0, weights=WEIGHTS) -> FuzzStream:
     """``n`` frames of one sender, each mutated once (see the module docstring); deterministic in ``seed``."""
     rng = random.Random(seed)
-    enc = sl.FrameEncoder()
+    enc = FrameEncoder()
     out = bytearray()
-    sent: list[sl.Frame] = []
+    sent: list[Frame] = []
     wires: list[bytes] = []
     kinds = rng.choices(MUTATIONS, weights=weights, k=n)
     counts = dict.fromkeys(MUTATIONS, 0)
     for kind in kinds:
         enc.ack = rng.randrange(256)
-        f = sl.Frame(rng.choice(_TYPES), enc.seq, enc.ack, _payload(rng))
+        f = Frame(rng.choice(_TYPES), enc.seq, enc.ack, _payload(rng))
         enc.seq = (enc.seq + 1) & 0xFF
-        w = sl.encode_frame(f)
+        w = encode_frame(f)
         sent.append(f)
         wires.append(w)
         counts[kind] += 1
@@ -98,7 +100,7 @@ def make_stream(n: int, seed: int = 0, weights=WEIGHTS) -> FuzzStream:
         if kind in ("clean", "duplicate", "garbage"):
             out += w
             if kind == "duplicate":
-                out += wires[-1 - rng.randrange(min(len(wires), sl.REPLAY_WINDOW - 1))]
+                out += wires[-1 - rng.randrange(min(len(wires), REPLAY_WINDOW - 1))]
             elif kind == "garbage":
                 out += rng.randbytes(rng.randint(1, 80))
             continue
@@ -118,7 +120,7 @@ class Verdict:
         return self.wrong == 0 and self.missed_clean == 0
 
 
-def judge(stream: FuzzStream, delivered: list[sl.Frame]) -> Verdict:
+def judge(stream: FuzzStream, delivered: list[Frame]) -> Verdict:
     """Compare what a receiver delivered with what was sent (see the module docstring)."""
     v = Verdict(delivered=len(delivered))
     sent = stream.sent

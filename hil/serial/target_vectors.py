@@ -13,7 +13,9 @@ from __future__ import annotations
 import struct
 import time
 
-from . import link as sl
+from .framing import LINK_VERSION, Frame
+from .link import ROLE_HOST, MessageType
+from .stream import FrameEncoder, StreamDecoder
 
 VEC_LOAD, VEC_STEP, VEC_OUT, VEC_ACK = 0x70, 0x71, 0x72, 0x73
 STEPS_PER_FRAME = 4
@@ -36,16 +38,16 @@ class TargetLink:
         self.url = url
         self.port = open_port(url, default_baud())
         self._read = _reader(self.port)
-        self.enc = sl.FrameEncoder()
-        self.dec = sl.StreamDecoder()
+        self.enc = FrameEncoder()
+        self.dec = StreamDecoder()
         self.timeout = timeout
-        self._q: list[sl.Frame] = []
-        self._send(sl.MessageType.HELLO, bytes((sl.LINK_VERSION, sl.ROLE_HOST)))
+        self._q: list[Frame] = []
+        self._send(MessageType.HELLO, bytes((LINK_VERSION, ROLE_HOST)))
 
     def _send(self, mtype: int, payload: bytes) -> None:
         self.port.write(self.enc.encode(mtype, payload))
 
-    def _next(self, types: tuple[int, ...]) -> sl.Frame:
+    def _next(self, types: tuple[int, ...]) -> Frame:
         t_end = time.monotonic() + self.timeout
         while True:
             while self._q:

@@ -251,20 +251,21 @@ def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp
     answers afterwards (a clean VEC round trip)."""
     import socket
     from hil.serial import firmware as fw
-    from hil.serial import link as sl
+    from hil.serial.link import ROLE_HOST, MessageType
+    from hil.serial.stream import FrameEncoder, StreamDecoder
     from hil.serial import linkfuzz as lf
     from hil.serial.qemu import QemuBoard
     stream = lf.make_stream(5000, seed=5)
-    enc = sl.FrameEncoder(seq=200)
-    head = enc.hello(sl.ROLE_HOST)                     # re-bases the firmware's count
-    ref = sl.StreamDecoder()
+    enc = FrameEncoder(seq=200)
+    head = enc.hello(ROLE_HOST)                     # re-bases the firmware's count
+    ref = StreamDecoder()
     ref.feed(head + stream.wire)
     img = fw.build_image(_params("none"))
     with QemuBoard(img.elf) as q:
         q.wait_listening()
         s = socket.create_connection(("127.0.0.1", q.port))
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        dec, pages = sl.StreamDecoder(), {}
+        dec, pages = StreamDecoder(), {}
         s.sendall(head + stream.wire)
         t_end = time.monotonic() + 120
         diag = {}
@@ -275,7 +276,7 @@ def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp
             except socket.timeout:
                 continue
             for f in frames:
-                if f.type == sl.MessageType.DIAG:
+                if f.type == MessageType.DIAG:
                     pages[f.payload[0]] = f.payload[1:]
             diag = fw.decode_diag(pages) if len(pages) == 3 else {}
             if diag.get("link_bytes") == len(head) + len(stream.wire):
@@ -285,8 +286,8 @@ def test_the_firmware_link_counts_a_fuzzed_stream_exactly_as_the_python_link(tmp
         got = {k: diag["link_" + k] for k in want}
         assert got == want
         assert min(want["crc_errors"], want["framing_errors"], want["replays"], want["overflows"]) > 0
-        again = sl.FrameEncoder()
-        s.sendall(again.hello(sl.ROLE_HOST) + again.encode(0x71, bytes(16)))    # VEC_STEP before VEC_LOAD
+        again = FrameEncoder()
+        s.sendall(again.hello(ROLE_HOST) + again.encode(0x71, bytes(16)))    # VEC_STEP before VEC_LOAD
         t_end = time.monotonic() + 5
         ack = None
         while ack is None and time.monotonic() < t_end:

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import can
 
-from hil.serial import link as sl
+from hil.serial.framing import Frame
+from hil.serial.link import MessageType
 from hil.serial.bridge import Bridge, SerialBus
 from hil.serial.pil import attribute_commands
 
@@ -20,8 +21,8 @@ def _bridge():
     return Bridge(bus, host, journal=True), bus, host
 
 
-def _cmd_frame(ack: int, tag: int) -> sl.Frame:
-    return sl.Frame(int(sl.MessageType.COMMAND), 0, ack, bytes((0, tag << 4, 0, 0, 0, 0, 0)))
+def _cmd_frame(ack: int, tag: int) -> Frame:
+    return Frame(int(MessageType.COMMAND), 0, ack, bytes((0, tag << 4, 0, 0, 0, 0, 0)))
 
 
 def test_the_journal_names_the_answered_feedback_at_any_lag():
@@ -32,8 +33,8 @@ def test_the_journal_names_the_answered_feedback_at_any_lag():
         try:
             seq, fb_seq = 1, []               # seq 0 was the HELLO of the link's open
             for n in range(400):
-                for mtype in (sl.MessageType.SETPOINT, sl.MessageType.FEEDBACK, sl.MessageType.MOTOR):
-                    if mtype == sl.MessageType.FEEDBACK:
+                for mtype in (MessageType.SETPOINT, MessageType.FEEDBACK, MessageType.MOTOR):
+                    if mtype == MessageType.FEEDBACK:
                         br._journal_fb(seq)
                         fb_seq.append(seq)
                     else:

@@ -20,8 +20,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.serial import link as sl
+from hil.serial.framing import CRC16_CHECK, MAX_PAYLOAD, Frame, encode_frame
+from hil.serial.link import MessageType
 from hil.serial import linkfuzz as lf
+from hil.serial.stream import FrameEncoder, StreamDecoder
 
 pytestmark = pytest.mark.needs("cc")
 SANITIZE = os.environ.get("BACKLASH_CLINK_SANITIZE") == "1"
@@ -33,7 +35,7 @@ def _dec():
 
 
 def _both(stream: bytes, cuts: list[int]):
-    c, p = _dec(), sl.StreamDecoder()
+    c, p = _dec(), StreamDecoder()
     gc, gp, pos, k = [], [], 0, 0
     while pos < len(stream):
         n = cuts[k % len(cuts)]
@@ -46,11 +48,11 @@ def _both(stream: bytes, cuts: list[int]):
 
 def test_crc_and_encoder_are_the_python_ones():
     from hil.serial.clink import c_crc16, c_encode
-    assert c_crc16(b"123456789", SANITIZE) == sl.CRC16_CHECK == 0x29B1
+    assert c_crc16(b"123456789", SANITIZE) == CRC16_CHECK == 0x29B1
     for n in (0, 1, 6, 8, 63, 64):
         payload = bytes((i * 7) & 0xFF for i in range(n))
-        f = sl.Frame(int(sl.MessageType.STATUS), 200, 17, payload)
-        assert c_encode(f.type, f.seq, f.ack, payload, SANITIZE) == sl.encode_frame(f)
+        f = Frame(int(MessageType.STATUS), 200, 17, payload)
+        assert c_encode(f.type, f.seq, f.ack, payload, SANITIZE) == encode_frame(f)
     assert c_encode(1, 0, 0, bytes(65), SANITIZE) == b""          # refused, nothing framed
 
 
@@ -61,8 +63,8 @@ def test_arbitrary_bytes_same_frames_and_counters(data, cuts):
     assert gc == gp and sc == sp
 
 
-frames = st.builds(lambda t, a, p: (t, a, p), st.sampled_from([int(t) for t in sl.MessageType]),
-                   st.integers(0, 255), st.binary(max_size=sl.MAX_PAYLOAD))
+frames = st.builds(lambda t, a, p: (t, a, p), st.sampled_from([int(t) for t in MessageType]),
+                   st.integers(0, 255), st.binary(max_size=MAX_PAYLOAD))
 edits = st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255), st.sampled_from(("flip", "set", "del",
                                                                                           "ins", "dup"))),
                  max_size=6)
@@ -72,7 +74,7 @@ edits = st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255), st.sampl
 @given(st.lists(frames, min_size=1, max_size=20), edits, st.lists(st.integers(1, 64), min_size=1, max_size=4))
 def test_edited_frame_streams_same_frames_and_counters(fs, ed, cuts):
     """Valid frames of one sender, then random byte edits (flip, overwrite, delete, insert, duplicate)."""
-    enc = sl.FrameEncoder()
+    enc = FrameEncoder()
     wire = bytearray()
     for t, a, p in fs:
         enc.ack = a
@@ -96,7 +98,7 @@ def test_edited_frame_streams_same_frames_and_counters(fs, ed, cuts):
 def test_overlong_runs_never_overflow_the_buffer():
     """5000 non-zero bytes, then a frame: overflow counted once, the frame decodes (ASan: no overrun)."""
     noise = bytes((i * 37) % 255 + 1 for i in range(5000))
-    good = sl.FrameEncoder().encode(sl.MessageType.HEARTBEAT, b"\x2a")
+    good = FrameEncoder().encode(MessageType.HEARTBEAT, b"\x2a")
     gc, gp, sc, sp = _both(noise + good, [1, 7, 100])
     assert [f.payload for f in gc] == [b"\x2a"] and sc == sp and sc.overflows == 1
 
@@ -110,7 +112,7 @@ def _fuzz(n: int, seed: int, differential: bool) -> None:
     v = lf.judge(s, got)
     assert v.ok, (v, c.stats)
     if differential:
-        p = sl.StreamDecoder()
+        p = StreamDecoder()
         assert p.feed(s.wire) == got and p.stats == c.stats
 
 

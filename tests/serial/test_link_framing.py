@@ -6,8 +6,11 @@ import random
 
 import pytest
 
-from hil.serial import link as sl
+from hil.serial.framing import (Frame, FramingError, cobs_decode, cobs_encode, crc16_ccitt_false,
+                                decode_frame, encode_frame)
+from hil.serial.link import ROLE_BOARD, MessageType
 from hil.serial import linkfuzz as lf
+from hil.serial.stream import REPLAY_WINDOW, FrameEncoder, StreamDecoder
 
 
 def _frames_with_crc_low_byte_zero(n: int, seed: int = 0):
@@ -16,10 +19,10 @@ def _frames_with_crc_low_byte_zero(n: int, seed: int = 0):
     out = []
     i = 0
     while len(out) < n:
-        f = sl.Frame(int(sl.MessageType.FEEDBACK), i & 0xFF, 0, rng.randbytes(6))
+        f = Frame(int(MessageType.FEEDBACK), i & 0xFF, 0, rng.randbytes(6))
         i += 1
-        raw = sl.encode_frame(f)
-        if sl.cobs_decode(raw[1:-1])[-1] == 0:
+        raw = encode_frame(f)
+        if cobs_decode(raw[1:-1])[-1] == 0:
             out.append((f, raw))
     return out
 
@@ -29,7 +32,7 @@ def test_a_lost_last_wire_byte_is_never_delivered_as_a_shorter_frame():
     cases = _frames_with_crc_low_byte_zero(200)
     for f, wire in cases:
         assert wire[-2] == 0x01                      # COBS code of the implicit trailing zero
-        dec = sl.StreamDecoder()
+        dec = StreamDecoder()
         assert dec.feed(wire[:-2] + b"\x00") == [], f"truncated frame delivered: {f}"
         assert dec.stats.framing_errors == 1 and dec.stats.resyncs == 1
 
@@ -37,51 +40,51 @@ def test_a_lost_last_wire_byte_is_never_delivered_as_a_shorter_frame():
 def test_the_length_field_is_checked_under_a_good_crc():
     """A block whose CRC is right but whose len field disagrees is a framing error."""
     raw = bytes((1, 0, 0, 5)) + b"abcd"              # says 5 payload bytes, carries 4
-    crc = sl.crc16_ccitt_false(raw)
-    block = sl.cobs_encode(raw + bytes((crc >> 8, crc & 0xFF)))
-    with pytest.raises(sl.FramingError, match="length field"):
-        sl.decode_frame(block)
+    crc = crc16_ccitt_false(raw)
+    block = cobs_encode(raw + bytes((crc >> 8, crc & 0xFF)))
+    with pytest.raises(FramingError, match="length field"):
+        decode_frame(block)
 
 
 def test_a_replayed_frame_is_dropped_and_counted_not_lost():
     """Version 1 delivered each replay and added 255 to frames_lost."""
-    enc = sl.FrameEncoder()
-    a, b, c = (enc.encode(sl.MessageType.COMMAND, bytes([i] * 7)) for i in range(3))
-    dec = sl.StreamDecoder()
+    enc = FrameEncoder()
+    a, b, c = (enc.encode(MessageType.COMMAND, bytes([i] * 7)) for i in range(3))
+    dec = StreamDecoder()
     got = dec.feed(a + b + b + a + c)
     assert [f.seq for f in got] == [0, 1, 2]
     assert dec.stats.replays == 2 and dec.stats.frames_lost == 0 and dec.stats.seq_gaps == 0
 
 
 def test_replay_window_edges_and_recovery_after_an_aliasing_gap():
-    enc = sl.FrameEncoder()
-    wires = [enc.encode(sl.MessageType.STATUS, bytes([i & 0xFF])) for i in range(300)]
-    dec = sl.StreamDecoder()
+    enc = FrameEncoder()
+    wires = [enc.encode(MessageType.STATUS, bytes([i & 0xFF])) for i in range(300)]
+    dec = StreamDecoder()
     dec.feed(b"".join(wires[:40]))                   # seq 0..39 accepted
-    dec.feed(wires[40 - sl.REPLAY_WINDOW])           # the oldest seq of the window: replay
+    dec.feed(wires[40 - REPLAY_WINDOW])           # the oldest seq of the window: replay
     assert dec.stats.replays == 1
-    dec.feed(wires[40 - sl.REPLAY_WINDOW - 1])       # one older: taken as a (huge) forward gap
+    dec.feed(wires[40 - REPLAY_WINDOW - 1])       # one older: taken as a (huge) forward gap
     assert dec.stats.replays == 1 and dec.stats.frames == 41
     # a true gap of 250 frames aliases onto the window: at most REPLAY_WINDOW frames more are lost
-    d2 = sl.StreamDecoder()
+    d2 = StreamDecoder()
     d2.feed(wires[0])
     got = d2.feed(b"".join(wires[251:300]))
-    assert d2.stats.replays <= sl.REPLAY_WINDOW and got and got[-1].seq == 299 & 0xFF
+    assert d2.stats.replays <= REPLAY_WINDOW and got and got[-1].seq == 299 & 0xFF
 
 
 def test_a_repeated_hello_is_a_replay_but_a_restart_hello_is_not():
-    enc = sl.FrameEncoder()
-    h = enc.hello(sl.ROLE_BOARD)
-    dec = sl.StreamDecoder()
+    enc = FrameEncoder()
+    h = enc.hello(ROLE_BOARD)
+    dec = StreamDecoder()
     dec.feed(h + h)
     assert dec.stats.hellos == 1 and dec.stats.replays == 1
-    dec.feed(enc.encode(sl.MessageType.COMMAND, b"x") + sl.FrameEncoder().hello(sl.ROLE_BOARD))
+    dec.feed(enc.encode(MessageType.COMMAND, b"x") + FrameEncoder().hello(ROLE_BOARD))
     assert dec.stats.hellos == 2                     # restarted peer: seq 0 again, accepted
 
 
 def _fuzz(n: int, seed: int) -> None:
     s = lf.make_stream(n, seed=seed)
-    dec = sl.StreamDecoder()
+    dec = StreamDecoder()
     got = []
     for i in range(0, len(s.wire), 4096):
         got += dec.feed(s.wire[i:i + 4096])

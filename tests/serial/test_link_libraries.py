@@ -12,7 +12,7 @@ import random
 
 import pytest
 
-from hil.serial import link as sl
+from hil.serial.framing import CRC16_CHECK, FramingError, cobs_decode, cobs_encode, crc16_ccitt_false
 
 
 # --------------------------------------------------------------- the hand-written oracle
@@ -42,17 +42,17 @@ def ref_cobs_decode(data: bytes) -> bytes:
     out = bytearray()
     i, n = 0, len(data)
     if n == 0:
-        raise sl.FramingError("empty COBS block")
+        raise FramingError("empty COBS block")
     while i < n:
         code = data[i]
         if code == 0:
-            raise sl.FramingError("zero byte")
+            raise FramingError("zero byte")
         end = i + code
         if end > n:
-            raise sl.FramingError("code runs past the end")
+            raise FramingError("code runs past the end")
         chunk = data[i + 1:end]
         if 0 in chunk:
-            raise sl.FramingError("zero byte")
+            raise FramingError("zero byte")
         out += chunk
         i = end
         if code != 0xFF and i < n:
@@ -103,7 +103,7 @@ def mutate(block: bytes, rng: random.Random) -> bytes:
 def outcome(decode, block: bytes):
     try:
         return decode(block)
-    except sl.FramingError:
+    except FramingError:
         return "refused"
 
 
@@ -112,7 +112,7 @@ def outcome(decode, block: bytes):
 def test_cobs_encoder_is_byte_identical_to_the_hand_written_one_on_12k_vectors():
     vecs = plain_vectors(12_500, seed=14)
     assert len(vecs) >= 12_000
-    diff = [v for v in vecs if sl.cobs_encode(v) != ref_cobs_encode(v)]
+    diff = [v for v in vecs if cobs_encode(v) != ref_cobs_encode(v)]
     assert diff == []
 
 
@@ -122,7 +122,7 @@ def test_cobs_decoder_accepts_and_refuses_exactly_as_the_hand_written_one_on_12k
     blocks += [b"", b"\x00", b"\x01", b"\x02", b"\xff", b"\xff" + b"\x01" * 254 + b"\x01"]
     n_refused = n_ok = 0
     for blk in blocks:
-        got, want = outcome(sl.cobs_decode, blk), outcome(ref_cobs_decode, blk)
+        got, want = outcome(cobs_decode, blk), outcome(ref_cobs_decode, blk)
         assert got == want, blk.hex()
         n_refused += got == "refused"
         n_ok += got != "refused"
@@ -132,17 +132,17 @@ def test_cobs_decoder_accepts_and_refuses_exactly_as_the_hand_written_one_on_12k
 def test_the_strict_wrapper_refuses_the_empty_block_the_package_accepts():
     from cobs import cobs
     assert cobs.decode(b"") == b""                   # the package's leniency the wrapper closes
-    with pytest.raises(sl.FramingError, match="empty"):
-        sl.cobs_decode(b"")
-    with pytest.raises(sl.FramingError, match="invalid COBS"):
-        sl.cobs_decode(b"\x05\x11")
+    with pytest.raises(FramingError, match="empty"):
+        cobs_decode(b"")
+    with pytest.raises(FramingError, match="invalid COBS"):
+        cobs_decode(b"\x05\x11")
 
 
 def test_crc16_is_the_hand_written_crc_on_12k_vectors_and_continues_a_running_crc():
     vecs = plain_vectors(12_000, seed=16)
-    assert all(sl.crc16_ccitt_false(v) == ref_crc16(v) for v in vecs)
+    assert all(crc16_ccitt_false(v) == ref_crc16(v) for v in vecs)
     rng = random.Random(3)
     for v in vecs[:2000]:
         k = rng.randrange(len(v) + 1)
-        assert sl.crc16_ccitt_false(v[k:], sl.crc16_ccitt_false(v[:k])) == ref_crc16(v)
-    assert sl.crc16_ccitt_false(memoryview(b"123456789")) == sl.CRC16_CHECK
+        assert crc16_ccitt_false(v[k:], crc16_ccitt_false(v[:k])) == ref_crc16(v)
+    assert crc16_ccitt_false(memoryview(b"123456789")) == CRC16_CHECK

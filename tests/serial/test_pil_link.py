@@ -6,17 +6,18 @@ import can
 import pytest
 
 from hil.serial import firmware as fw
-from hil.serial import link as sl
+from hil.serial.link import MessageType
+from hil.serial.stream import FrameEncoder, StreamDecoder
 from hil.serial.bridge import Bridge, SerialBus
 
 
 def test_frames_without_the_leading_delimiter_decode_identically_one_byte_shorter():
     payloads = [bytes((i & 0xFF, 0, 0, i * 7 & 0xFF, 0, 0)) for i in range(300)]   # zeros inside, seq wraps
-    enc_a, enc_b = sl.FrameEncoder(), sl.FrameEncoder()
-    full = [enc_a.encode(sl.MessageType.FEEDBACK, p) for p in payloads]
-    lean = [enc_b.encode(sl.MessageType.FEEDBACK, p)[1:] for p in payloads]
+    enc_a, enc_b = FrameEncoder(), FrameEncoder()
+    full = [enc_a.encode(MessageType.FEEDBACK, p) for p in payloads]
+    lean = [enc_b.encode(MessageType.FEEDBACK, p)[1:] for p in payloads]
     assert all(len(f) == len(g) + 1 and f[0] == 0 for f, g in zip(full, lean))
-    da, db = sl.StreamDecoder(), sl.StreamDecoder()
+    da, db = StreamDecoder(), StreamDecoder()
     fa, fb = da.feed(b"".join(full)), db.feed(b"\x00" + b"".join(lean))     # the HELLO keeps its delimiter
     assert fa == fb and len(fa) == 300
     stats_b = db.stats.as_dict()
@@ -28,7 +29,7 @@ def test_frames_without_the_leading_delimiter_decode_identically_one_byte_shorte
 def test_serialbus_lead_delimiter_false_drops_only_that_byte():
     a, b = SerialBus("loop://", role="host"), SerialBus("loop://", role="host", lead_delimiter=False)
     try:
-        msg = can.Message(arbitration_id=a.link.by_type[sl.MessageType.FEEDBACK].frame_id,
+        msg = can.Message(arbitration_id=a.link.by_type[MessageType.FEEDBACK].frame_id,
                           data=bytes(range(6)), is_extended_id=False)
         a.send(msg)
         b.send(msg)
@@ -48,8 +49,8 @@ def test_the_bridge_forward_list_relays_only_the_named_frames_and_refuses_unknow
     try:
         by_type = host.link.by_type
         sent = {}
-        for t in (sl.MessageType.FEEDBACK, sl.MessageType.MOTOR, sl.MessageType.PLANT_HEARTBEAT,
-                  sl.MessageType.SETPOINT, sl.MessageType.HOST_HEARTBEAT):
+        for t in (MessageType.FEEDBACK, MessageType.MOTOR, MessageType.PLANT_HEARTBEAT,
+                  MessageType.SETPOINT, MessageType.HOST_HEARTBEAT):
             e = by_type[t]
             bus_plant.send(can.Message(arbitration_id=e.frame_id, data=bytes(e.dlc), is_extended_id=False))
             sent[e.name] = 1

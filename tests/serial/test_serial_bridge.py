@@ -12,7 +12,9 @@ import time
 import can
 import pytest
 
-from hil.serial import link as sl
+from hil.serial.framing import DELIMITER
+from hil.serial.link import ROLE_BOARD, MessageType
+from hil.serial.stream import FrameEncoder
 from hil.wire.protocol import Sender, default_protocol
 from hil.serial.bridge import Bridge, LatencyStats, PtyPort, SerialBus
 
@@ -90,7 +92,7 @@ def test_noise_on_the_line_costs_no_frame(pair):
     tx = Sender(P, ["BOARD_COMMAND"])
     wire = b""
     for k in range(20):
-        wire += b"\x13\x37\xff" * (k % 4) + enc.encode(sl.MessageType.COMMAND, tx.pack("BOARD_COMMAND", k, k, -k, 0))
+        wire += b"\x13\x37\xff" * (k % 4) + enc.encode(MessageType.COMMAND, tx.pack("BOARD_COMMAND", k, k, -k, 0))
     os.write(pty.fd, wire)
     got = [host.recv(1.0) for _ in range(20)]
     assert all(g is not None for g in got)
@@ -258,8 +260,8 @@ def test_bridge_counts_a_board_reset(bench):
     plant, bridge, board, pty = bench
     tx = Sender(P, ["PLANT_FEEDBACK"])
     assert _cycle(plant, tx, 0) is not None
-    os.write(pty.fd, sl.DELIMITER + sl.FrameEncoder().hello(sl.ROLE_BOARD))   # board rebooted
-    os.write(pty.fd, sl.DELIMITER + sl.FrameEncoder(seq=9).hello(sl.ROLE_BOARD))
+    os.write(pty.fd, DELIMITER + FrameEncoder().hello(ROLE_BOARD))   # board rebooted
+    os.write(pty.fd, DELIMITER + FrameEncoder(seq=9).hello(ROLE_BOARD))
     board.bus.encoder.seq = 10     # the rebooted board numbers its frames on from its HELLO
     assert _cycle(plant, tx, 1) is not None
     assert bridge.stats.board_resets == 2
