@@ -52,7 +52,8 @@ def setup_logging(log_file: str | None) -> None:
 def run(args) -> int:
     from hil.serial.budget import baud_budget
     from hil.params import Params
-    from hil.serial.bridge import Bridge, SerialBus
+    from hil.serial.bridge import Bridge
+    from hil.serial.serial_bus import SerialBus
     from hil.wire.transport import bus_from_args
 
     params = Params.load(args.params) if args.params else Params()

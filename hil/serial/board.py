@@ -1,7 +1,7 @@
 """Board emulator behind a serial port: the integer firmware node on a UART.
 
 The CAN board node (:class:`hil.bench.board_node.BoardNode`) runs unchanged on a
-board-side :class:`hil.serial.bridge.SerialBus`: the same frames, the same
+board-side :class:`hil.serial.serial_bus.SerialBus`: the same frames, the same
 E2E checks, the same watchdog, only the transport differs.  With
 ``url="pty"`` the emulator creates a pseudo-terminal pair and serves its
 master side; the bridge opens the slave path (printed, and optionally made
@@ -23,7 +23,8 @@ import time
 
 from hil.bench.runner import Started, Topology
 from hil.params import Params
-from hil.serial.bridge import ROLE_BOARD, PtyPort, SerialBus, default_baud, open_port
+from hil.serial.port import PtyPort, open_port
+from hil.serial.serial_bus import ROLE_BOARD, SerialBus, default_baud
 
 __all__ = ["SerialBoard", "SerialChain", "SerialProcesses", "add_serial_arguments", "main", "run_from_args",
            "run_serial_in_process"]
@@ -34,7 +35,7 @@ log = logging.getLogger("hil.serial.board")
 class SerialBoard:
     """The integer board node served over a serial port (see the module docstring).
 
-    Args: url = ``"pty"`` or anything :func:`hil.serial.bridge.open_port` opens;
+    Args: url = ``"pty"`` or anything :func:`hil.serial.port.open_port` opens;
     params = the bench parameters; baudrate [bit/s] (default: the link
     budget's rate); pty_link = path of a symlink to the pty's slave;
     node_kwargs = passed to :class:`~hil.bench.board_node.BoardNode` (``sync``, ...).

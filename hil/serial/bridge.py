@@ -1,544 +1,33 @@
-"""Serial transport and the CAN <-> UART bridge of the bench.
+"""The CAN <-> UART bridge of the bench: :class:`Bridge` relays the board's frames.
 
-* :func:`open_port` opens a byte port: anything :func:`serial.serial_for_url`
-  opens (``/dev/ttyUSB0``, ``socket://127.0.0.1:PORT``, a pty path,
-  ``loop://``) plus ``pty`` = create a fresh pseudo-terminal pair here and be
-  its master side (:class:`PtyPort`; the slave path is printed for the peer).
-* :class:`SerialBus` is a python-can bus (``can.BusABC``) over that port with
-  the framing of :mod:`hil.serial.link`: ``send`` / ``recv`` carry the bench's
-  CAN frames unchanged, so a node written for CAN (the board node) runs on a
-  UART as is.  It reconnects by itself when the port fails (cable pulled, USB
-  adapter gone, board emulator restarted) and counts everything.
-* :class:`Bridge` relays between a CAN bus (any python-can interface) and a
-  host-side :class:`SerialBus`: frames the board consumes go down, frames the
-  board sends come up, everything else is left alone.  It keeps the link
-  statistics and latencies (:meth:`Bridge.report`).
+:class:`Bridge` relays between a CAN bus (any python-can interface) and a host-side
+:class:`~hil.serial.serial_bus.SerialBus`: frames the board consumes go down, frames the
+board sends come up, everything else is left alone.  It keeps the link statistics and
+latencies (:meth:`Bridge.report`, :class:`hil.serial.stats.BridgeStats`).
+
+Frame handling: :meth:`Bridge._relay_down` takes each frame received from the CAN bus
+(CAN -> UART), :meth:`Bridge._relay_up` each frame the board sent (UART -> CAN).
 
 Threads: a bridge runs two relay threads (CAN -> UART, UART -> CAN), each
-blocked in I/O almost all of the time.  Times are ``time.perf_counter``.
+blocked in I/O almost all of the time.  Times are ``time.perf_counter`` seconds.
 """
 from __future__ import annotations
 
-import fcntl
 import logging
-import os
-import select
-import struct
-import termios
 import threading
 import time
-import tty
-from collections import deque
 from collections.abc import Collection
-from dataclasses import dataclass, field
 
 import can
-import serial
 
-from hil.serial.budget import baud_budget
-from hil.serial.framing import DELIMITER, LINK_VERSION, MAX_PAYLOAD
-from hil.serial.link import DOWN, UP, LinkMap, MessageType
-from hil.serial.link import ROLE_BOARD as HELLO_ROLE_BOARD
-from hil.serial.link import ROLE_HOST as HELLO_ROLE_HOST
-from hil.serial.stream import FrameEncoder, StreamDecoder
+from hil.serial.link import DOWN, MessageType
+from hil.serial.port import POLL_S
+from hil.serial.serial_bus import ROLE_HOST, SerialBus
+from hil.serial.stats import BridgeStats
 
-log = logging.getLogger("hil.serial.bridge")
+__all__ = ["Bridge"]
 
-ROLE_HOST, ROLE_BOARD = "host", "board"
-#: poll interval of blocking reads [s] (an upper bound on shutdown latency, not on frame latency)
-POLL_S = 0.05
-
-
-# ============================================================================ byte ports
-
-
-class PtyPort:
-    """The master side of a new pseudo-terminal pair, with pyserial's read/write/close.
-
-    ``slave_path`` (e.g. ``/dev/pts/7``) is what the peer opens with
-    :func:`serial.serial_for_url`.  The slave is put in raw mode and one slave
-    descriptor is kept open here, so that the pair stays usable while the peer
-    closes and reopens it (a bridge reconnecting); :meth:`hangup` closes the
-    master, which is what the peer sees when a USB adapter is pulled.
-    """
-
-    def __init__(self) -> None:
-        self.fd, self._slave_fd = os.openpty()
-        tty.setraw(self._slave_fd)
-        attrs = termios.tcgetattr(self._slave_fd)
-        attrs[3] &= ~termios.ECHO
-        termios.tcsetattr(self._slave_fd, termios.TCSANOW, attrs)
-        os.set_blocking(self.fd, False)
-        self.slave_path = os.ttyname(self._slave_fd)
-        self.timeout: float | None = POLL_S
-        self.write_timeout: float | None = 0.1
-        self.is_open = True
-        self.name = f"pty:{self.slave_path}"
-
-    def fileno(self) -> int:
-        return self.fd
-
-    @property
-    def in_waiting(self) -> int:
-        return struct.unpack("I", fcntl.ioctl(self.fd, termios.FIONREAD, b"\0\0\0\0"))[0]
-
-    def read(self, size: int = 1) -> bytes:
-        """Up to ``size`` bytes; waits at most ``timeout`` for the first one."""
-        if not self.is_open:
-            raise serial.PortNotOpenError()
-        r, _, _ = select.select([self.fd], [], [], self.timeout)
-        if not r:
-            return b""
-        try:
-            return os.read(self.fd, size)
-        except BlockingIOError:
-            return b""
-        except OSError as e:
-            raise serial.SerialException(f"pty read failed: {e}") from None
-
-    def write(self, data: bytes) -> int:
-        if not self.is_open:
-            raise serial.PortNotOpenError()
-        view = memoryview(bytes(data))
-        deadline = None if self.write_timeout is None else time.perf_counter() + self.write_timeout
-        while view:
-            try:
-                n = os.write(self.fd, view)
-                view = view[n:]
-                continue
-            except BlockingIOError:
-                pass
-            except OSError as e:
-                raise serial.SerialException(f"pty write failed: {e}") from None
-            left = None if deadline is None else deadline - time.perf_counter()
-            if left is not None and left <= 0:
-                raise serial.SerialTimeoutException("pty write timeout (nobody reads the other side)")
-            select.select([], [self.fd], [], left)
-        return len(data)
-
-    def reset_input_buffer(self) -> None:
-        termios.tcflush(self.fd, termios.TCIFLUSH)
-
-    def hangup(self) -> None:
-        """Close the master: the peer's reads fail as when a cable is pulled."""
-        self.close()
-
-    def close(self) -> None:
-        if self.is_open:
-            self.is_open = False
-            for fd in (self.fd, self._slave_fd):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-
-    def __enter__(self) -> "PtyPort":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def open_port(url: str, baudrate: int, timeout: float = POLL_S, write_timeout: float = 0.1):
-    """Open a byte port: ``pty`` (new pair, master side) or anything ``serial.serial_for_url`` opens.
-
-    ``baudrate`` matters for real UARTs only (ptys, sockets and ``loop://`` do not pace).
-    Raises ``serial.SerialException`` (an ``OSError``) if the port cannot be opened.
-    """
-    if url == "pty":
-        p = PtyPort()
-        p.timeout, p.write_timeout = timeout, write_timeout
-        return p
-    if "://" in url:                  # socket://, rfc2217://, ...: loopback only unless --allow-remote
-        from hil.wire.transport import check_loopback_url
-        check_loopback_url(url)
-    port = serial.serial_for_url(url, baudrate=baudrate, timeout=timeout, write_timeout=write_timeout)
-    sock = getattr(port, "_socket", None)
-    if sock is not None:              # pyserial does not: without it every small write waits for an ACK (Nagle)
-        import socket
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    return port
-
-
-def _reader(port):
-    """A function ``read(timeout) -> bytes`` that returns as soon as any byte is there.
-
-    Empty result = timeout.  Raises ``serial.SerialException`` / ``OSError``
-    when the port is gone (EOF on a socket, EIO on a hung-up pty).
-    """
-    fd = getattr(port, "fd", None)
-    if isinstance(port, PtyPort):
-        def read(timeout: float) -> bytes:
-            port.timeout = timeout
-            return port.read(4096)
-        return read
-    if isinstance(fd, int):                                  # posix Serial (tty, pty slave)
-        def read(timeout: float) -> bytes:
-            r, _, _ = select.select([fd], [], [], timeout)
-            if not r:
-                return b""
-            try:
-                data = os.read(fd, 4096)
-            except BlockingIOError:
-                return b""
-            except OSError as e:
-                raise serial.SerialException(f"read failed: {e}") from None
-            if not data:
-                raise serial.SerialException("device reports readiness to read but returned no data "
-                                             "(disconnected)")
-            return data
-        return read
-    sock = getattr(port, "_socket", None)
-    if sock is not None:                                     # socket://
-        def read(timeout: float) -> bytes:
-            r, _, _ = select.select([sock], [], [], timeout)
-            if not r:
-                return b""
-            data = sock.recv(4096)
-            if not data:
-                raise serial.SerialException("socket closed by the peer")
-            return data
-        return read
-
-    def read(timeout: float) -> bytes:                       # loop:// and other pure-Python ports
-        if port.timeout != timeout:
-            port.timeout = timeout
-        return port.read(port.in_waiting or 1)
-    return read
-
-
-# ============================================================================ statistics
-
-
-class LatencyStats:
-    """min / mean / p99 / max of a latency [s]; percentiles over the last ``window`` samples."""
-
-    def __init__(self, window: int = 100_000):
-        self.n = 0
-        self.total = 0.0
-        self.min = float("inf")
-        self.max = 0.0
-        self._recent: deque[float] = deque(maxlen=window)
-
-    def add(self, dt: float) -> None:
-        self.n += 1
-        self.total += dt
-        if dt < self.min:
-            self.min = dt
-        if dt > self.max:
-            self.max = dt
-        self._recent.append(dt)
-
-    def percentile(self, q: float) -> float:
-        if not self._recent:
-            return float("nan")
-        s = sorted(self._recent)
-        k = min(len(s) - 1, max(0, int(round(q / 100.0 * (len(s) - 1)))))
-        return s[k]
-
-    def as_dict(self) -> dict:
-        if not self.n:
-            return {"n": 0}
-        return {"n": self.n, "min_ms": self.min * 1e3, "mean_ms": self.total / self.n * 1e3,
-                "p99_ms": self.percentile(99) * 1e3, "max_ms": self.max * 1e3}
-
-    def format(self) -> str:
-        d = self.as_dict()
-        if not d["n"]:
-            return "no samples"
-        return (f"n={d['n']} min {d['min_ms']:.3f} mean {d['mean_ms']:.3f} p99 {d['p99_ms']:.3f} "
-                f"max {d['max_ms']:.3f} ms")
-
-
-@dataclass
-class PortStats:
-    """Transmit side and connection counters of one :class:`SerialBus`."""
-    tx_frames: int = 0
-    tx_bytes: int = 0
-    tx_dropped: int = 0          # frames not sent: port down or write timeout
-    tx_timeouts: int = 0
-    tx_unmapped: int = 0         # CAN frames the link has no type for (or the wrong direction)
-    rx_unknown_type: int = 0     # valid frames of an unknown / wrong-direction type
-    rx_bad_hello: int = 0
-    opens: int = 0
-    open_failures: int = 0
-    disconnects: int = 0
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-# ============================================================================ the python-can bus
-
-
-class SerialBus(can.BusABC):
-    """A python-can bus over a UART (or pty, socket, ``loop://``) with the bench's link framing.
-
-    ``role="host"`` sends the frames the board consumes and receives the ones
-    it sends; ``role="board"`` the reverse.  Frames the link cannot carry in
-    that direction are counted (``port_stats.tx_unmapped``) and dropped.
-
-    The port is (re)opened on demand: if ``open`` or a read/write fails, the
-    bus closes it, counts a disconnect and retries every ``reconnect_s`` while
-    ``recv`` is being called; frames sent meanwhile are dropped and counted.
-    Each (re)open sends a HELLO.  ``wait=False`` makes the first open failure
-    an error (a mistyped device name); ``wait=True`` keeps trying.
-
-    Args: channel = the port URL (see :func:`open_port`) unless ``port`` (an
-    open port object) is given; baudrate [bit/s] (default: the link budget's
-    rate for the default cycle); link = :class:`~hil.serial.link.LinkMap`.
-    """
-
-    def __init__(self, channel: str | None = None, *, role: str = ROLE_HOST, baudrate: int | None = None,
-                 port=None, link: LinkMap | None = None, reconnect_s: float = 0.2, wait: bool = False,
-                 write_timeout: float = 0.1, lead_delimiter: bool = True, **kwargs):
-        if role not in (ROLE_HOST, ROLE_BOARD):
-            raise ValueError(f"role must be {ROLE_HOST!r} or {ROLE_BOARD!r}, got {role!r}")
-        if channel is None and port is None:
-            raise ValueError("SerialBus needs a port URL (channel) or an open port")
-        self.link = link or LinkMap()
-        self.role = role
-        self.url = channel if channel is not None else getattr(port, "name", repr(port))
-        self.baudrate = int(baudrate) if baudrate is not None else default_baud()
-        self.reconnect_s = float(reconnect_s)
-        self.write_timeout = write_timeout
-        # False: frames other than HELLO go out without their leading 0x00 (one byte less each; the
-        # receivers are unchanged).  Only for a noiseless line (the PIL's TCP socket to QEMU): on a
-        # UART the leading delimiter ends idle-line noise so that it costs no frame (docs/serial-link.md).
-        self.lead_delimiter = bool(lead_delimiter)
-        self.channel_info = f"serial {self.url} ({role} side, {self.baudrate} baud)"
-        self._tx_dir, self._rx_dir = (DOWN, UP) if role == ROLE_HOST else (UP, DOWN)
-        self._hello_role = HELLO_ROLE_HOST if role == ROLE_HOST else HELLO_ROLE_BOARD
-        self.decoder = StreamDecoder()
-        self.encoder = FrameEncoder()
-        self.port_stats = PortStats()
-        self._rxq: deque = deque()
-        self._lock = threading.Lock()          # guards port swaps and writes
-        self._port = None
-        self._read = None
-        self._wfd = None
-        self._owns_port = port is None
-        self._next_try = 0.0
-        self._down_since: float | None = None
-        self.connected = False
-        self.on_hello = None                   # callback(frame) when the peer (re)starts
-        self.on_frame = None                   # callback(frame, t) for every valid frame (bridge latency)
-        self.diag_pages: dict[int, bytes] = {}  # firmware DIAG frames (link-local): page -> fields
-        self.diag_frames = 0
-        super().__init__(channel=self.url, **kwargs)
-        if port is not None:
-            self._attach(port)
-        elif not self._try_open() and not wait:
-            raise can.CanInitializationError(f"cannot open serial port {self.url}: {self._last_error}")
-
-    # ------------------------------------------------------------------ connection
-    def _attach(self, port) -> None:
-        with self._lock:
-            self._port = port
-            self._read = _reader(port)
-            fd = port.fileno() if isinstance(port, PtyPort) else getattr(port, "fd", None)
-            self._wfd = fd if isinstance(fd, int) and not os.get_blocking(fd) else None
-            self.connected = True
-        self.port_stats.opens += 1
-        self.decoder.reset_sequence()
-        if self._down_since is not None:
-            log.warning("serial %s: reconnected after %.2f s", self.url, time.perf_counter() - self._down_since)
-            self._down_since = None
-        self._write(DELIMITER + self.encoder.hello(self._hello_role))
-
-    def _try_open(self) -> bool:
-        self._next_try = time.perf_counter() + self.reconnect_s
-        try:
-            port = open_port(self.url, self.baudrate, write_timeout=self.write_timeout)
-        except (serial.SerialException, OSError, ValueError) as e:
-            if isinstance(e, ValueError) and not isinstance(e, serial.SerialException):
-                raise
-            self.port_stats.open_failures += 1
-            if self.port_stats.open_failures == 1 or self._last_error != str(e):
-                log.warning("serial %s: cannot open (%s); retrying every %.2f s", self.url, e, self.reconnect_s)
-            self._last_error = str(e)
-            if self._down_since is None:
-                self._down_since = time.perf_counter()
-            return False
-        self._last_error = ""
-        self._attach(port)
-        return True
-
-    _last_error = ""
-
-    def _lost(self, why: str) -> None:
-        with self._lock:
-            port, self._port, self._read, self._wfd = self._port, None, None, None
-            was = self.connected
-            self.connected = False
-        if was:
-            self.port_stats.disconnects += 1
-            self._down_since = time.perf_counter()
-            log.warning("serial %s: link lost (%s); reconnecting", self.url, why)
-        if port is not None and self._owns_port:
-            try:
-                port.close()
-            except Exception:   # noqa: BLE001 - closing a dead port may fail in any way
-                pass
-        self._next_try = time.perf_counter() + self.reconnect_s
-
-    # ------------------------------------------------------------------ python-can API
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        e = self.link.by_id.get(msg.arbitration_id)
-        if e is None or e.direction != self._tx_dir or msg.is_extended_id or msg.is_remote_frame \
-                or msg.is_error_frame or len(msg.data) > MAX_PAYLOAD:
-            self.port_stats.tx_unmapped += 1
-            return
-        self.send_raw(e.mtype, bytes(msg.data))
-
-    def send_raw(self, mtype: int, payload: bytes, on_seq=None) -> int | None:
-        """Frame and write one payload; returns the frame's seq, or None if it was dropped.
-        ``on_seq(seq)`` is called with the frame's seq before the write (the peer may answer first)."""
-        with self._lock:
-            seq = self.encoder.seq
-            wire = self.encoder.encode(mtype, payload)
-            if not self.lead_delimiter:
-                wire = wire[1:]
-            if on_seq is not None:
-                on_seq(seq)
-        return seq if self._write(wire) else None
-
-    def _write(self, wire: bytes) -> bool:
-        st = self.port_stats
-        with self._lock:
-            port = self._port
-            if port is None:
-                st.tx_dropped += 1
-                return False
-            try:
-                fd = self._wfd
-                n = 0
-                if fd is not None:                 # one syscall when the frame fits (it nearly always does)
-                    try:
-                        n = os.write(fd, wire)
-                    except BlockingIOError:
-                        n = 0
-                if n < len(wire):
-                    port.write(wire[n:])           # the port's own write: waits up to write_timeout
-            except serial.SerialTimeoutException:
-                st.tx_timeouts += 1
-                st.tx_dropped += 1
-                return False
-            except (serial.SerialException, OSError) as e:
-                err = e
-            else:
-                st.tx_frames += 1
-                st.tx_bytes += len(wire)
-                return True
-        st.tx_dropped += 1
-        self._lost(f"write: {err}")
-        return False
-
-    def _recv_internal(self, timeout: float | None):
-        deadline = None if timeout is None else time.perf_counter() + timeout
-        while True:
-            if self._rxq:
-                return self._rxq.popleft(), False
-            left = POLL_S if deadline is None else min(POLL_S, deadline - time.perf_counter())
-            if left < 0:
-                return None, False
-            read = self._read
-            if read is None:
-                now = time.perf_counter()
-                if now >= self._next_try and self._owns_port:
-                    if self._try_open():
-                        continue
-                time.sleep(max(0.0, min(left, self._next_try - now)) if self._owns_port else left)
-                if deadline is not None and time.perf_counter() >= deadline:
-                    return None, False
-                continue
-            try:
-                data = read(left)
-            except (serial.SerialException, OSError) as e:
-                self._lost(f"read: {e}")
-                continue
-            if data:
-                self._deliver(data)
-            elif deadline is not None and time.perf_counter() >= deadline:
-                return None, False
-
-    def _deliver(self, data: bytes) -> None:
-        t = time.perf_counter()
-        for f in self.decoder.feed(data):
-            self.encoder.ack = f.seq
-            if f.type == MessageType.HELLO:
-                if len(f.payload) < 1 or f.payload[0] != LINK_VERSION:
-                    self.port_stats.rx_bad_hello += 1
-                    log.warning("serial %s: HELLO of link version %s (this side speaks %d); ignored",
-                                self.url, f.payload[:1].hex() or "?", LINK_VERSION)
-                    continue
-                log.info("serial %s: peer (re)started (HELLO, seq %d)", self.url, f.seq)
-                if self.on_hello is not None:
-                    self.on_hello(f)
-                continue
-            if f.type == MessageType.DIAG and self.role == ROLE_HOST and f.payload:
-                self.diag_pages[f.payload[0]] = bytes(f.payload[1:])    # the PIL firmware's figures
-                self.diag_frames += 1
-                continue
-            e = self.link.by_type.get(f.type)
-            if e is None or e.direction != self._rx_dir:
-                self.port_stats.rx_unknown_type += 1
-                continue
-            if self.on_frame is not None:
-                self.on_frame(f, t)
-            self._rxq.append(can.Message(arbitration_id=e.frame_id, data=f.payload, is_extended_id=False,
-                                         timestamp=time.time(), channel=self.url, is_rx=True))
-
-    def fileno(self) -> int:
-        return -1          # no selectable handle: python-can's Notifier uses a thread
-
-    def shutdown(self) -> None:
-        with self._lock:
-            port, self._port, self._read, self._wfd = self._port, None, None, None
-            self.connected = False
-        if port is not None and self._owns_port:
-            try:
-                port.close()
-            except Exception:   # noqa: BLE001
-                pass
-        super().shutdown()
-
-    def stats(self) -> dict:
-        d = {"connected": self.connected, **self.port_stats.as_dict()}
-        d.update({f"rx_{k}": v for k, v in self.decoder.stats.as_dict().items()})
-        return d
-
-
-def default_baud(period_s: float | None = None) -> int:
-    """The standard UART rate the link budget asks for at ``period_s`` (default: the controller's Ts)."""
-    if period_s is None:
-        from hil.params import Params
-        period_s = Params().controller.Ts
-    return baud_budget(period_s).baud
-
-
-def serial_bus(url: str, role: str = ROLE_HOST, **kwargs) -> SerialBus:
-    """Factory (python-can style): ``serial_bus("/dev/ttyUSB0", baudrate=1_500_000)``."""
-    return SerialBus(url, role=role, **kwargs)
-
-
-# ============================================================================ the bridge
-
-
-@dataclass
-class BridgeStats:
-    down: int = 0                # CAN -> UART frames relayed
-    up: int = 0                  # UART -> CAN frames relayed
-    ignored: int = 0             # CAN frames not for the board (other nodes' traffic)
-    filtered: int = 0            # frames for the board that it does not use, not relayed (``forward``)
-    can_send_errors: int = 0
-    board_resets: int = 0        # HELLOs from a board already heard from
-    board_silences: int = 0      # times the board stopped answering for longer than silence_s
-    silent_since: float | None = None
-    latency_board: LatencyStats = field(default_factory=LatencyStats)   # FEEDBACK to the UART -> COMMAND decoded
-    latency_down: LatencyStats = field(default_factory=LatencyStats)    # CAN recv -> UART written
-    latency_up: LatencyStats = field(default_factory=LatencyStats)      # UART frame decoded -> CAN sent
-    latency_cycle: LatencyStats = field(default_factory=LatencyStats)   # down(FEEDBACK k) + up(COMMAND k)
+log = logging.getLogger(__name__)
 
 
 class Bridge:
@@ -630,8 +119,7 @@ class Bridge:
 
     # ------------------------------------------------------------------ relays
     def _down_loop(self) -> None:
-        by_id = self.link.link.by_id
-        st = self.stats
+        """CAN -> UART thread: every frame received from the CAN bus goes to :meth:`_relay_down`."""
         while not self._stop.is_set():
             try:
                 msg = self.can_bus.recv(POLL_S)
@@ -643,35 +131,41 @@ class Bridge:
             if msg is None:
                 self._check_silence(now)
                 continue
-            e = by_id.get(msg.arbitration_id)
-            if e is None or e.direction != DOWN or msg.is_extended_id or msg.is_remote_frame \
-                    or msg.is_error_frame:
-                st.ignored += 1
-                continue
-            if self._forward is not None and msg.arbitration_id not in self._forward:
-                st.filtered += 1
-                continue
-            data = bytes(msg.data)
-            is_fb = msg.arbitration_id == self._fb_id and len(data) >= 2
-            if is_fb:
-                # stamped before the write: the board may answer before send_raw returns
-                self._fb_sent[data[1] >> 4] = time.perf_counter()      # FB_Tag (DBC: byte 1 bits 4..7)
-                if len(self._fb_sent) > 16:
-                    try:
-                        self._fb_sent.pop(next(iter(self._fb_sent)), None)
-                    except (RuntimeError, StopIteration):      # the up thread popped meanwhile
-                        pass
-            seq = self.link.send_raw(e.mtype, data, None if self.journal is None else
-                                     (self._journal_fb if is_fb else self._journal_other))
-            t1 = time.perf_counter()
-            if seq is None:
-                continue
-            st.down += 1
-            st.latency_down.add(t1 - now)
-            if is_fb:
-                self._cycle_part(data[1] >> 4, t1 - now, 0)
-                self._last_down_fb = t1
-                self._check_silence(t1)
+            self._relay_down(msg, now)
+
+    def _relay_down(self, msg: can.Message, now: float) -> None:
+        """One frame received from the CAN bus at ``now`` [s, perf_counter]: written to the UART if
+        the board consumes it (and ``forward`` lets it through), else counted and dropped."""
+        st = self.stats
+        e = self.link.link.by_id.get(msg.arbitration_id)
+        if e is None or e.direction != DOWN or msg.is_extended_id or msg.is_remote_frame \
+                or msg.is_error_frame:
+            st.ignored += 1
+            return
+        if self._forward is not None and msg.arbitration_id not in self._forward:
+            st.filtered += 1
+            return
+        data = bytes(msg.data)
+        is_fb = msg.arbitration_id == self._fb_id and len(data) >= 2
+        if is_fb:
+            # stamped before the write: the board may answer before send_raw returns
+            self._fb_sent[data[1] >> 4] = time.perf_counter()      # FB_Tag (DBC: byte 1 bits 4..7)
+            if len(self._fb_sent) > 16:
+                try:
+                    self._fb_sent.pop(next(iter(self._fb_sent)), None)
+                except (RuntimeError, StopIteration):      # the up thread popped meanwhile
+                    pass
+        seq = self.link.send_raw(e.mtype, data, None if self.journal is None else
+                                 (self._journal_fb if is_fb else self._journal_other))
+        t1 = time.perf_counter()
+        if seq is None:
+            return
+        st.down += 1
+        st.latency_down.add(t1 - now)
+        if is_fb:
+            self._cycle_part(data[1] >> 4, t1 - now, 0)
+            self._last_down_fb = t1
+            self._check_silence(t1)
 
     def _journal_sent(self, seq: int) -> int:
         self._sent_abs += (seq - self._sent_abs) & 0xFF or 256
@@ -707,23 +201,28 @@ class Bridge:
                         now - self._last_up, "up" if self.link.connected else "down")
 
     def _up_loop(self) -> None:
-        st = self.stats
+        """UART -> CAN thread: every frame the board sends goes to :meth:`_relay_up`."""
         while not self._stop.is_set():
             msg = self.link.recv(POLL_S)
             if msg is None:
                 continue
-            t0 = time.perf_counter()
-            try:
-                self.can_bus.send(msg)
-            except can.CanError as e:
-                st.can_send_errors += 1
-                log.warning("bridge: CAN send failed: %s", e)
-                continue
-            st.up += 1
-            dt = time.perf_counter() - t0
-            st.latency_up.add(dt)
-            if msg.arbitration_id == self._cmd_id and len(msg.data) >= 2:
-                self._cycle_part(msg.data[1] >> 4, dt, 1)       # CMD_Tag echoes FB_Tag
+            self._relay_up(msg)
+
+    def _relay_up(self, msg: can.Message) -> None:
+        """One frame from the board (decoded by the serial bus): put on the CAN bus as is."""
+        st = self.stats
+        t0 = time.perf_counter()
+        try:
+            self.can_bus.send(msg)
+        except can.CanError as e:
+            st.can_send_errors += 1
+            log.warning("bridge: CAN send failed: %s", e)
+            return
+        st.up += 1
+        dt = time.perf_counter() - t0
+        st.latency_up.add(dt)
+        if msg.arbitration_id == self._cmd_id and len(msg.data) >= 2:
+            self._cycle_part(msg.data[1] >> 4, dt, 1)       # CMD_Tag echoes FB_Tag
 
     def _cycle_part(self, tag: int, dt: float, which: int) -> None:
         """Join the down (0) and up (1) forwarding times of cycle ``tag``, whichever comes first."""

@@ -5,7 +5,7 @@ VEC_OUT / VEC_ACK, link-local frames) loads each board's coefficient block exact
 vectors file stores it, runs every case from ``board_init`` with ``board_step_i64`` and
 answers each step with the speed words, the signals, the states and the counter sum, which
 :func:`hil.equiv.vectors.replay` compares column by column.  ``url`` is anything
-:func:`hil.serial.bridge.open_port` opens (``/dev/ttyUSB0`` for a real board,
+:func:`hil.serial.port.open_port` opens (``/dev/ttyUSB0`` for a real board,
 ``socket://127.0.0.1:PORT``), or ``qemu``: build and boot the PIL image here.
 """
 from __future__ import annotations
@@ -34,10 +34,11 @@ class TargetLink:
     """A blocking client of the firmware's vector service over one serial port."""
 
     def __init__(self, url: str, timeout: float = 2.0):
-        from .bridge import _reader, default_baud, open_port
+        from .port import open_port, port_reader
+        from .serial_bus import default_baud
         self.url = url
         self.port = open_port(url, default_baud())
-        self._read = _reader(self.port)
+        self._read = port_reader(self.port)
         self.enc = FrameEncoder()
         self.dec = StreamDecoder()
         self.timeout = timeout

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import can
 
+from hil.serial.bridge import Bridge
 from hil.serial.framing import Frame
 from hil.serial.link import MessageType
-from hil.serial.bridge import Bridge, SerialBus
 from hil.serial.pil import attribute_commands
+from hil.serial.serial_bus import SerialBus
 
 
 def _bridge():

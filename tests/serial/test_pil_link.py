@@ -5,10 +5,11 @@ from __future__ import annotations
 import can
 import pytest
 
+from hil.serial.bridge import Bridge
 from hil.serial import firmware as fw
 from hil.serial.link import MessageType
+from hil.serial.serial_bus import SerialBus
 from hil.serial.stream import FrameEncoder, StreamDecoder
-from hil.serial.bridge import Bridge, SerialBus
 
 
 def test_frames_without_the_leading_delimiter_decode_identically_one_byte_shorter():

@@ -12,11 +12,14 @@ import time
 import can
 import pytest
 
+from hil.serial.bridge import Bridge
 from hil.serial.framing import DELIMITER
 from hil.serial.link import ROLE_BOARD, MessageType
+from hil.serial.port import PtyPort
+from hil.serial.serial_bus import SerialBus
+from hil.serial.stats import LatencyStats
 from hil.serial.stream import FrameEncoder
 from hil.wire.protocol import Sender, default_protocol
-from hil.serial.bridge import Bridge, LatencyStats, PtyPort, SerialBus
 
 P = default_protocol()
 

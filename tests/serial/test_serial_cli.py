@@ -11,8 +11,9 @@ import can
 import pytest
 
 from hil.commands import bridge as bridge_cmd
+from hil.serial.port import PtyPort
+from hil.serial.serial_bus import SerialBus
 from hil.wire.protocol import Sender, default_protocol
-from hil.serial.bridge import PtyPort, SerialBus
 
 P = default_protocol()
 

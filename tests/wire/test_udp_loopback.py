@@ -262,7 +262,7 @@ def test_a_frame_queued_behind_dropped_datagrams_is_returned_by_one_nonblocking_
 
 
 def test_a_serial_url_off_loopback_is_refused_and_allow_remote_reaches_it(monkeypatch):
-    from hil.serial.bridge import open_port
+    from hil.serial.port import open_port
     monkeypatch.setenv(T.ALLOW_REMOTE_ENV, "0")           # restored (removed) after the test
     for url in ("rfc2217://192.0.2.2:4000", "socket://192.0.2.2:4000"):
         with pytest.raises(ValueError, match="--allow-remote"):
