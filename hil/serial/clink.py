@@ -20,6 +20,8 @@ from pathlib import Path
 from .framing import Frame
 from .stream import LinkStats
 
+__all__ = ["LINK_DIR", "SOURCES", "STATS_FIELDS", "load", "CStreamDecoder", "c_encode", "c_crc16"]
+
 LINK_DIR = Path(__file__).resolve().parents[2] / "firmware_model" / "c" / "link"
 SOURCES = (LINK_DIR / "link.c", LINK_DIR / "link_host.c")
 #: field order of link_stats_t (link.h)

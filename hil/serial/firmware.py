@@ -29,6 +29,11 @@ from pathlib import Path
 from ..params import Params
 from . import link as sl
 
+__all__ = ["ROOT", "C_DIR", "LINK_DIR", "TARGET_DIR", "LINKER_SCRIPT", "BOARD_DIR", "SOURCES", "TICK_HZ",
+           "DIAG_TYPE", "NODE_LAYOUTS", "FORBIDDEN", "NODE_CONSUMES", "diag_fields", "decode_diag",
+           "check_layouts", "node_config_h", "c_modes", "check_supported", "board_coeffs_h", "Image",
+           "gen_headers", "build_image", "check_integer_only", "image_sizes"]
+
 ROOT = Path(__file__).resolve().parents[2]
 C_DIR = ROOT / "firmware_model" / "c"
 LINK_DIR = C_DIR / "link"
@@ -44,7 +49,7 @@ TICK_HZ = 25_000_000
 #: link type of the firmware's diagnostics frames (board -> host, link-local)
 DIAG_TYPE = 0x7E
 #: the struct layouts node.c packs and unpacks by hand (checked against hil.wire.protocol)
-_NODE_LAYOUTS = {("PLANT_FEEDBACK", None): ("<BBI", ("FB_LoadPos",)),
+NODE_LAYOUTS = {("PLANT_FEEDBACK", None): ("<BBI", ("FB_LoadPos",)),
                  ("HOST_SETPOINT", None): ("<BBi", ("SP_PhiC",)),
                  ("HOST_HEARTBEAT", None): ("<BBH", ("HH_Uptime",)),
                  ("BOARD_COMMAND", None): ("<BBhhB", ("CMD_W1", "CMD_W2", "CMD_Flags")),
@@ -80,9 +85,9 @@ def decode_diag(pages: dict[int, bytes]) -> dict[str, int]:
     return dict(zip(names, vals))
 
 
-def _check_layouts(proto) -> None:
+def check_layouts(proto) -> None:
     """The byte layouts node.c packs by hand (struct format and field order) against the DBC's."""
-    for (name, page), want in _NODE_LAYOUTS.items():
+    for (name, page), want in NODE_LAYOUTS.items():
         spec = proto.spec(name)
         st, names = spec.pages[page if spec.multiplexed else None]
         got = (st.format, tuple(names))
@@ -101,7 +106,7 @@ def node_config_h(params: Params, sync: bool, sync_timeout: float = 0.5) -> str:
 
     from ..wire import protocol as P
     proto = P.default_protocol()
-    _check_layouts(proto)
+    check_layouts(proto)
     T = sl.MessageType
     s = proto.specs
     Ts = params.controller.Ts

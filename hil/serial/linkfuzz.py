@@ -34,6 +34,8 @@ from .framing import MAX_PAYLOAD, Frame, encode_frame
 from .link import MessageType
 from .stream import REPLAY_WINDOW, FrameEncoder
 
+__all__ = ["MUTATIONS", "WEIGHTS", "FuzzStream", "make_stream", "Verdict", "judge"]
+
 MUTATIONS = ("clean", "drop_last", "truncate", "duplicate", "bitflip", "burst", "drop_byte", "insert",
              "garbage", "lost")
 #: relative weights of the mutations (the defect case and bit flips are the interesting ones)

@@ -26,6 +26,8 @@ import subprocess
 import time
 from pathlib import Path
 
+__all__ = ["QEMU", "MACHINE", "QEMU_INSTALL", "PR_SET_PDEATHSIG", "find_qemu", "free_port", "QemuBoard"]
+
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 QEMU_INSTALL = "apt-get install -y qemu-system-arm"

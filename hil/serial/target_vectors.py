@@ -17,6 +17,9 @@ from .framing import LINK_VERSION, Frame
 from .link import ROLE_HOST, MessageType
 from .stream import FrameEncoder, StreamDecoder
 
+__all__ = ["VEC_LOAD", "VEC_STEP", "VEC_OUT", "VEC_ACK", "STEPS_PER_FRAME", "WINDOW", "NOT_MEASURED",
+           "TargetError", "TargetLink", "replay_on_target"]
+
 VEC_LOAD, VEC_STEP, VEC_OUT, VEC_ACK = 0x70, 0x71, 0x72, 0x73
 STEPS_PER_FRAME = 4
 WINDOW = 8                     # VEC_STEP frames in flight

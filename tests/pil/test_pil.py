@@ -215,12 +215,12 @@ def test_the_image_build_refuses_a_dbc_whose_fields_moved(monkeypatch):
     """node.c packs by offset: a reordered DBC page stops the header generation with a message."""
     from hil.serial import firmware as fw
     from hil.wire import protocol as P
-    fw._check_layouts(P.default_protocol())                       # the DBC of today passes
-    moved = dict(fw._NODE_LAYOUTS)
+    fw.check_layouts(P.default_protocol())                       # the DBC of today passes
+    moved = dict(fw.NODE_LAYOUTS)
     moved[("BOARD_STATUS", 1)] = ("<BBHHH", ("BS_BadCrc", "BS_BadDlc", "BS_Stale"))
-    monkeypatch.setattr(fw, "_NODE_LAYOUTS", moved)
+    monkeypatch.setattr(fw, "NODE_LAYOUTS", moved)
     with pytest.raises(ValueError, match="BOARD_STATUS page 1"):
-        fw._check_layouts(P.default_protocol())
+        fw.check_layouts(P.default_protocol())
 
 
 @arm
