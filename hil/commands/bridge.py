@@ -9,6 +9,10 @@ import threading
 import time
 from pathlib import Path
 
+__all__ = ["add_parser", "setup_logging", "run"]
+
+log = logging.getLogger("hil.bridge")
+
 
 def add_parser(sub) -> None:
     from hil.argtypes import milliseconds, out_file, seconds, serial_port
@@ -50,9 +54,9 @@ def setup_logging(log_file: str | None) -> None:
 
 
 def run(args) -> int:
-    from hil.serial.budget import baud_budget
     from hil.params import Params
     from hil.serial.bridge import Bridge
+    from hil.serial.budget import baud_budget
     from hil.serial.serial_bus import SerialBus
     from hil.wire.transport import bus_from_args
 
@@ -61,6 +65,26 @@ def run(args) -> int:
     if args.budget:
         print(budget.format(args.baud))
         return 0
+    baud = _checked_baud(args, budget)
+    setup_logging(args.log)
+
+    link = SerialBus(args.serial, role="host", baudrate=baud, reconnect_s=args.reconnect_ms / 1e3, wait=True)
+    try:
+        can_bus = bus_from_args(args)
+    except BaseException:
+        link.shutdown()
+        raise
+    bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3)
+    report, text = _relay_until_stopped(args, bridge, link, can_bus)
+    log.info("final statistics\n%s", text)
+    print(text, flush=True)
+    if args.stats_json:
+        Path(args.stats_json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+def _checked_baud(args, budget) -> int:
+    """The UART rate [bit/s]: ``--baud`` or the budget's; refuses bad options, warns below the budget."""
     if not args.serial:
         raise ValueError("--serial URL is required (the board's port)")
     baud = args.baud or budget.baud
@@ -72,16 +96,12 @@ def run(args) -> int:
     for name in ("silence_ms", "reconnect_ms"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
-    setup_logging(args.log)
-    log = logging.getLogger("hil.bridge")
+    return baud
 
-    link = SerialBus(args.serial, role="host", baudrate=baud, reconnect_s=args.reconnect_ms / 1e3, wait=True)
-    try:
-        can_bus = bus_from_args(args)
-    except BaseException:
-        link.shutdown()
-        raise
-    bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3)
+
+def _relay_until_stopped(args, bridge, link, can_bus) -> tuple[dict, str]:
+    """Run the bridge until SIGINT / SIGTERM or ``--duration`` [s], logging the statistics every
+    ``--report-every`` [s]; then stop it, close both buses and return (report, formatted report)."""
     stop = threading.Event()
 
     def _term(signum, frame):
@@ -109,8 +129,4 @@ def run(args) -> int:
         can_bus.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
-    log.info("final statistics\n%s", text)
-    print(text, flush=True)
-    if args.stats_json:
-        Path(args.stats_json).write_text(json.dumps(report, indent=2))
-    return 0
+    return report, text
