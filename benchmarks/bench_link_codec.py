@@ -4,7 +4,7 @@ Run:  python benchmarks/bench_link_codec.py [--n 200000]
 
 Per call, best of 5 repeats, on a FEEDBACK frame as it crosses the link (13 raw bytes:
 type seq ack len + 7-byte payload + CRC-16, COBS-encoded 14 bytes): COBS encode and decode
-(``cobs`` package behind hil.serial.link's strict wrapper vs the hand-written loops, kept as
+(``cobs`` package behind hil.serial.framing's strict wrapper vs the hand-written loops, kept as
 the oracle in tests/serial/test_link_libraries.py), CRC-16/CCITT-FALSE (``binascii.crc_hqx``
 vs the table-driven loop), and a whole frame (encode_frame + decode_frame) with the link as
 it is now.

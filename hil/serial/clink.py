@@ -1,6 +1,6 @@
 """The C serial link (``firmware_model/c/link``) built natively and driven from Python (ctypes).
 
-:class:`CStreamDecoder` has the interface of :class:`hil.serial.link.StreamDecoder`
+:class:`CStreamDecoder` has the interface of :class:`hil.serial.stream.StreamDecoder`
 (``feed(bytes) -> list[Frame]``, ``stats``), so the same streams, oracle and tests run on
 both, and the C receiver's counters can be compared with the Python ones field by field.
 :func:`c_encode` frames a message with the C transmitter.
@@ -61,7 +61,7 @@ def load(sanitize: bool = False) -> ctypes.CDLL:
 
 
 class CStreamDecoder:
-    """The C receiver (``link_rx_t``) with the interface of :class:`~hil.serial.link.StreamDecoder`."""
+    """The C receiver (``link_rx_t``) with the interface of :class:`~hil.serial.stream.StreamDecoder`."""
 
     def __init__(self, sanitize: bool = False):
         self.lib = load(sanitize)

@@ -1,8 +1,9 @@
 """Fuzz streams for the serial link: valid frames with random, truncated, duplicated, bit-flipped
 and lost copies on the wire, and the oracle that judges what a receiver delivered.
 
-Used by ``tests/serial/test_link_fuzz.py`` (the Python :class:`~hil.serial.link.StreamDecoder`
-and the C parser of ``firmware_model/c/link``, natively) and by ``benchmarks/bench_pil.py``.
+Used by ``tests/serial/test_link_framing.py`` (the Python :class:`~hil.serial.stream.StreamDecoder`),
+``tests/serial/test_clink.py`` (the C parser of ``firmware_model/c/link``, natively) and by
+``benchmarks/bench_pil.py``.
 
 One stream = ``n`` frames of one sender (seq counting up modulo 256, random type, ack and
 payload of 0..64 bytes), each put on the wire after one mutation drawn from :data:`MUTATIONS`:
