@@ -14,6 +14,9 @@ import numpy as np
 from .board_q import COUNTERS, BoardCoeffs
 from .design import COMP_BIAS, COMP_CROSS, COMP_CROSSFADE, COMP_ENVFADE, COMP_FADE
 
+__all__ = ["ssat32_v", "add_sat_q63_v", "rshift_rnd_q63_v", "wrap_diff_counts_v", "BatchStateQ", "batch_init",
+           "batch_step", "batch_run"]
+
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 _I64_MIN, _I64_MAX = np.iinfo(np.int64).min, np.iinfo(np.int64).max
 _IDX = {c: i for i, c in enumerate(COUNTERS)}

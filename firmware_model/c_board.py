@@ -32,6 +32,10 @@ from .board_q import COUNTERS, BoardCoeffs, compile_board  # noqa: F401  (compil
 from .c_build import SANITIZE_FLAGS, SRC_DIR, BuildError, asan_loaded, build_shared
 from .c_header import FIELDS, coeffs_version
 
+__all__ = ["SOURCES", "INCLUDE_DIRS", "TRACE_COLUMNS", "BOARD_OK", "BOARD_E_VERSION", "BOARD_E_COEFFS", "CoeffsC",
+           "LagC", "BoardStateC", "W1_OFFSET", "W2_OFFSET", "variant", "variant_flags", "library_path", "coeffs_struct",
+           "CBoard", "default", "lib", "check_coeffs", "board_init", "board_reset", "board_step", "run", "run_case"]
+
 SOURCES = (SRC_DIR / "board.c", SRC_DIR / "host" / "board_host.c", SRC_DIR / "host" / "fixedpoint_export.c")
 INCLUDE_DIRS = (SRC_DIR, SRC_DIR / "host")
 #: columns of :func:`run`'s trace (BOARD_TRACE_COLS in board_host.h); counters as ``sat_<name>``

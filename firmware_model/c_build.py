@@ -49,6 +49,10 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
+__all__ = ["SRC_DIR", "WARN_FLAGS", "NATIVE_FLAGS", "SANITIZE_FLAGS", "CROSS_FLAGS", "ARM_GCC", "CC_INSTALL",
+           "ARM_INSTALL", "BuildError", "cache_dir", "find_cc", "find_arm_gcc", "tool", "build_shared", "cross_compile",
+           "sanitizer_env", "run_sanitized", "asan_loaded"]
+
 SRC_DIR = Path(__file__).resolve().parent / "c"
 WARN_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Werror")
 NATIVE_FLAGS = ("-O2", "-fPIC", "-shared")

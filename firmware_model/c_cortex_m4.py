@@ -30,6 +30,9 @@ from pathlib import Path
 from .board_q import BoardCoeffs
 from .c_build import SRC_DIR, cross_compile, tool
 
+__all__ = ["TEXT_BASE", "RAM_BASE", "RAM_SIZE", "STACK_TOP", "RETURN_ADDR", "EMU_LINK", "SOURCES", "FORBIDDEN", "Build",
+           "build", "disassembly", "undefined_symbols", "integer_only", "sizes", "stack_usage", "symbols", "Emulator"]
+
 TEXT_BASE = 0x00001000
 RAM_BASE = 0x20000000
 RAM_SIZE = 0x00100000

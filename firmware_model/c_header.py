@@ -15,6 +15,8 @@ from pathlib import Path
 from .board_q import BoardCoeffs, CompileReport
 from .c_build import SRC_DIR
 
+__all__ = ["FIELDS", "coeffs_version", "coeffs_initializer", "coeffs_header", "write_header"]
+
 #: field order of board_coeffs_t (board.h), version apart
 FIELDS = ("x_max_q", "bits", "mode", "frac", "ki_q", "ki_shift", "delta_q", "a1_q", "a1_shift", "a2_q",
           "a2_shift", "gain_q", "gain_shift", "word_max", "enc_max", "x_to_a", "neg_delta_q",

@@ -9,6 +9,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+__all__ = ["COMPENSATORS", "COMP_NONE", "COMP_BIAS", "COMP_CROSS", "COMP_FADE", "COMP_ENVFADE", "COMP_CROSSFADE",
+           "V_F_MAX_DEG", "compensator_code", "ControllerDesign"]
+
 #: BCD variants by name.  ``ideal`` is the paper's reference characteristic: the
 #: drive with zero backlash; on the board it is the same as ``none``.
 COMPENSATORS = ("none", "bias", "cross", "ideal", "fade", "envfade", "crossfade")

@@ -9,6 +9,8 @@ Callers (the board node, the simulator, ``vectors --check``) only pass the name 
 """
 from __future__ import annotations
 
+__all__ = ["IMPLS", "get", "loop_board"]
+
 IMPLS = ("python", "c")
 
 

@@ -13,6 +13,10 @@ import math
 import os
 from typing import Callable
 
+__all__ = ["REFUSED_INTERFACES", "RT_PRIORITY_MIN", "RT_PRIORITY_MAX", "finite_float", "positive_float", "MAX_SECONDS",
+           "seconds", "milliseconds", "nonneg_float", "fraction", "int_range", "positive_int", "nonneg_int", "priority",
+           "rt_priority_refusal", "out_dir", "new_path", "serial_port", "out_file", "in_file", "can_interface"]
+
 #: python-can interfaces the bench refuses (``hil.wire.transport.make_bus`` says why): never offered
 REFUSED_INTERFACES = ("udp_multicast",)
 #: SCHED_FIFO priorities on Linux (sched_get_priority_min/max(SCHED_FIFO))

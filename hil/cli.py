@@ -13,6 +13,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 from hil.argtypes import REFUSED_INTERFACES
 
+__all__ = ["COMMANDS", "Parser", "build_parser", "main"]
+
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = [
     "hil.commands.simulate",

@@ -27,6 +27,9 @@ import tomli_w
 from firmware_model.design import ControllerDesign
 from virtual_plant.params import PlantParams
 
+__all__ = ["SPEED_WORD_FULLSCALE", "SPEED_WORD_MAX", "Interface", "Guidance", "SimSettings", "Watchdog", "Bound",
+           "BOUNDS", "RK4_LIMIT", "MIN_CYCLES", "MAX_CYCLES", "CROSS_CHECKS", "Params", "SECTIONS", "check_bounds"]
+
 #: Speed words: signed 16 bit, 2^15 LSB = rated speed, clipped symmetric to +-32767.
 SPEED_WORD_FULLSCALE = 32768
 SPEED_WORD_MAX = 32767

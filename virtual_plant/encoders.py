@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 
+__all__ = ["TWO_PI", "absolute_counts", "incremental_counts"]
+
 TWO_PI = 2.0 * math.pi
 
 

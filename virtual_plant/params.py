@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+__all__ = ["PlantParams"]
+
 
 def _check_finite(obj) -> None:
     for f in fields(obj):

@@ -16,6 +16,8 @@ import numpy as np
 from . import model as m
 from .params import PlantParams
 
+__all__ = ["PlantSample", "Plant"]
+
 
 @dataclass(frozen=True)
 class PlantSample:

@@ -6,6 +6,8 @@ from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("board", help="run the integer firmware model as a CAN node",

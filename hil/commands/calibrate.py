@@ -5,6 +5,8 @@ from hil.argtypes import int_range, out_dir
 from hil.commands.sensitivity import add_dask_options
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("calibrate", help="search the unknowns for a set reproducing the paper's numbers together",

@@ -9,6 +9,8 @@ from hil.wire import protocol as P
 from hil.wire.recorder import graceful_signals
 from hil.commands.run import add_scenario_arguments, log_files, progress_bar, report_and_exit, scenario_params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="the whole bench in one process on the virtual CAN bus (no root, no kernel CAN)",

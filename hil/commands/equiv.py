@@ -9,6 +9,8 @@ from pathlib import Path
 from hil.argtypes import out_file
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("equiv", help="fixed-vs-float equivalence of the board (exit 1 on fail)",

@@ -15,6 +15,8 @@ from pathlib import Path
 from hil.argtypes import can_interface, nonneg_int, out_dir, positive_int
 from hil.params import Params
 
+__all__ = ["add_parser", "parse_fault", "run"]
+
 
 def add_parser(sub) -> None:
     from hil.faults.campaign import KINDS

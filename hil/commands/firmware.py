@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("firmware", help="generate the C board's coefficient header (board_coeffs.h)",

@@ -9,6 +9,8 @@ from hil.study.summary import fmt_number
 from hil.argtypes import int_range, out_dir
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("paper", help="reproduce the paper's study (scenarios, T sweeps, figures, summary)",

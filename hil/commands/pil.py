@@ -8,6 +8,8 @@ from hil.argtypes import out_dir
 from hil.commands.run import add_scenario_arguments, log_files, progress_bar, report_and_exit, scenario_params
 from hil.wire.recorder import graceful_signals
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("pil", help="processor in the loop: the C board as firmware on QEMU's Cortex-M4 "

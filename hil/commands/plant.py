@@ -10,6 +10,8 @@ from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("plant", help="run the virtual plant as a CAN node (time master)",

@@ -10,6 +10,9 @@ from hil.params import Params
 from hil.wire.recorder import graceful_signals
 from hil.wire.transport import add_bus_arguments, bus_from_args
 
+__all__ = ["add_scenario_arguments", "scenario_params", "add_parser", "progress_bar", "report_and_exit", "log_files",
+           "run"]
+
 
 def add_scenario_arguments(p) -> None:
     g = p.add_argument_group("scenario")

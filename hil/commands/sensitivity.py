@@ -4,6 +4,8 @@ from __future__ import annotations
 from hil.argtypes import int_range, out_dir
 from hil.params import Params
 
+__all__ = ["add_dask_options", "add_parser", "run"]
+
 
 def add_dask_options(p) -> None:
     """--scheduler, --workers, --chunk, --no-progress (sensitivity, calibrate, paper)."""

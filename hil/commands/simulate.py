@@ -13,6 +13,8 @@ from hil.sim import metrics as mx
 from hil.params import Params
 from hil.sim.loop import simulate
 
+__all__ = ["add_parser", "params_from_args", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="run one scenario with the float reference board; write traces + metrics",

@@ -7,6 +7,8 @@ from hil.commands.run import progress_bar
 from hil.argtypes import out_dir
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     from hil.study.tune import GRIDS

@@ -6,6 +6,8 @@ import sys
 from hil.argtypes import in_file, out_file
 from hil.params import Params
 
+__all__ = ["add_parser", "run"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("vectors", help="write golden vectors of the integer board (CSV or JSON)",

@@ -22,6 +22,8 @@ from hil.sim import metrics as mx
 from hil.sim.loop import simulate_batch
 from hil.study.tune import GOAL, goal_margin, meets_goal
 
+__all__ = ["RECOMMENDED", "PAPER_ROWS", "scenario_name", "extend"]
+
 #: recommended [controller] values of the new schemes (backlash-hil tune, default grids; docs/compensators.md)
 RECOMMENDED = {
     "fade": {"compensator": "fade", "delta_deg": 0.005, "v_f_deg": 0.025},

@@ -203,4 +203,4 @@ def fmt_table(res: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["CLAIMS", "residuals", "objective", "conflicts", "run", "fmt_table"]
+__all__ = ["CLAIMS", "UnitScale", "residuals", "objective", "conflicts", "run", "fmt_table"]

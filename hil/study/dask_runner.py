@@ -31,6 +31,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+__all__ = ["INPROCESS", "run_tag", "chunk_path", "save_atomic", "load_chunk", "local_cluster", "Cluster", "run_chunks"]
+
 INPROCESS = "inprocess"
 
 

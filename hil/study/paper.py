@@ -21,6 +21,10 @@ from hil.params import Params
 from hil.sim.loop import Trace, simulate_batch
 from hil.study import beyond
 
+__all__ = ["CROSS_T", "SWEEP_T", "BIAS_GRID_DEG", "BIAS_MULTIPLES", "STANDSTILL_STEP_DEG", "STANDSTILL_RUN_S",
+           "STANDSTILL_WINDOW_S", "RESIDUAL_FACTOR", "STANDSTILL_FACTOR", "TRANSITION_REFINE", "scenario", "describe",
+           "standstill_guidance", "standstill_pp", "drive_metrics", "find_bias_delta", "run_study"]
+
 #: cross-scheme time constants of the named scenarios [s] (paper: 0.2 and 1.0 s, Figs 7 and 8)
 CROSS_T = (0.2, 0.4, 0.65, 1.0, 2.0)
 #: the T sweep [s]: 0 .. 2 s in 0.1 s steps, plus the paper's transition point 0.65 s

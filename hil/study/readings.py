@@ -31,6 +31,9 @@ from firmware_model.design import COMP_CROSS, COMP_NONE
 from hil.sim import loop
 from virtual_plant import encoders
 
+__all__ = ["READINGS", "DEFAULT", "READING_CODES", "bcd_reading", "kernel", "TOGETHER", "score", "run_all", "table",
+           "collect"]
+
 #: reading name -> one-line description (docs/fig5-readings.md has the derivations)
 READINGS = {
     "gated-lag": "the gated signals cross over through the lags: p + Lag(n), n + Lag(p) (default)",

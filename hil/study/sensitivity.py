@@ -30,6 +30,10 @@ from hil.sim import metrics as mx
 from hil.sim.loop import simulate_batch
 from hil.study import paper
 
+__all__ = ["UNKNOWNS", "OUTPUTS", "OUTPUT_UNITS", "T_GRID", "DELTA_FACTORS", "STUDY_VERSION", "check_bounds",
+           "parse_bounds", "apply", "SampleRuns", "sample_scenarios", "residual_rms", "sample_metrics", "transition_T",
+           "outputs", "evaluate_chunk", "problem", "draw_samples", "evaluate", "analyze", "figure", "run"]
+
 #: the unknowns: name -> (lower, upper, unit); physical justification: docs/parameters.md
 UNKNOWNS = {
     "plant.Ks_A_per_rad_s": (5.0, 100.0, "A/(rad/s)"),

@@ -10,6 +10,9 @@ from pathlib import Path
 
 from hil.study import paper as _paper
 
+__all__ = ["fmt_number", "NOT_COMPUTABLE", "CLOSE_ERR_MAX", "ACCURACY_GAIN_SHARE", "IDLE_FACTOR", "CALIBRATION_NOTE",
+           "claims", "write_summary"]
+
 
 
 def fmt_number(x) -> str:

@@ -31,6 +31,10 @@ from hil.params import Params
 from hil.sim import metrics as mx
 from hil.sim.loop import n_steps_for, simulate_batch
 
+__all__ = ["OBJECTIVES", "GOAL", "GRIDS", "QUICK_GRIDS", "VARIANTS", "PAPER_DESIGNS", "STANDSTILL", "designs",
+           "variant", "CHUNK_METRICS", "chunk_metrics", "evaluate", "dominates", "front", "goal_margin", "meets_goal",
+           "recommend", "tune", "plot_fronts"]
+
 #: objective -> +1 minimised, -1 maximised
 OBJECTIVES = {"err_max_ratio": 1, "residual_ratio": 1, "standstill_ratio": 1, "eta_el": -1,
               "opp_fraction": 1, "torque_ratio": 1}

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import can
 
-__all__ = ["LoopbackUdpBus", "new_udp_channel", "parse_channel", "free_udp_block", "SECRET_ENV"]
+__all__ = ["LOOPBACK", "LoopbackUdpBus", "new_udp_channel", "parse_channel", "free_udp_block", "SECRET_ENV"]
 
 LOOPBACK = "127.0.0.1"
 SECRET_ENV = "BACKLASH_HIL_UDP_SECRET"
