@@ -38,6 +38,13 @@ from numba import njit
 
 from .params import PlantParams
 
+__all__ = ["X_I1", "X_XC1", "X_W1", "X_TH1", "X_I2", "X_XC2", "X_W2", "X_TH2", "X_WL", "X_THL", "X_EEL", "X_ELOSS",
+           "N_STATE", "P_R", "P_L", "P_K", "P_JM", "P_BM", "P_N", "P_HALFGAP", "P_C", "P_D", "P_JL", "P_BL", "P_TC",
+           "P_WS", "P_KS", "P_IMAX", "P_UMAX", "P_KP", "P_KI", "P_KAW", "N_PARAM", "pack_params", "gear_torque",
+           "amplifier", "derivatives", "rk4_step", "advance", "outputs", "stored_energy", "initial_state", "LANES",
+           "R_X", "R_K1", "R_K2", "R_K3", "R_K4", "R_T", "R_P", "R_W1", "R_W2", "R_FR", "R_O", "N_ROWS", "lanes_array",
+           "derivatives_lanes", "advance_lanes", "outputs_lanes"]
+
 # ---- state indices ----
 X_I1, X_XC1, X_W1, X_TH1, X_I2, X_XC2, X_W2, X_TH2, X_WL, X_THL, X_EEL, X_ELOSS = range(12)
 N_STATE = 12
@@ -227,7 +234,42 @@ def derivatives_lanes(M, rd):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _gear_lane(e, ed, h, c, d):
+    """:func:`gear_torque` from the deflection e [rad] and its rate ed [rad/s] at the output:
+    (torque [N m], spring deflection beyond the gap es [rad])."""
+    tg = 0.0
+    es = 0.0
+    if e > h:
+        tg = c * (e - h) + d * ed
+        tg = tg if tg > 0.0 else 0.0
+        es = e - h
+    elif e < -h:
+        tg = c * (e + h) + d * ed
+        tg = tg if tg < 0.0 else 0.0
+        es = e + h
+    return tg, es
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _amplifier_lane(i, xc, w, wref, ks, imax, kp, umax):
+    """:func:`amplifier` with its parameters as values: (u applied [V], u unsaturated [V], i_ref [A])."""
+    i_ref = ks * (wref - w)
+    if i_ref > imax:
+        i_ref = imax
+    elif i_ref < -imax:
+        i_ref = -imax
+    u_un = kp * (i_ref - i) + xc
+    u = u_un
+    if u > umax:
+        u = umax
+    elif u < -umax:
+        u = -umax
+    return u, u_un, i_ref
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _deriv_rows(M, rd):
+    """:func:`derivatives` for every lane: the state in rows R_T.., friction in R_FR, dx/dt into rd.."""
     L = LANES
     for b in range(L):
         n = M[(R_P + P_N) * L + b]
@@ -256,28 +298,9 @@ def _deriv_rows(M, rd):
             w = M[(R_T + o + X_W1) * L + b]
             e = M[(R_T + o + X_TH1) * L + b] / n - thl
             ed = w / n - wl
-            tg = 0.0
-            es = 0.0
-            if e > h:
-                tg = c * (e - h) + d * ed
-                tg = tg if tg > 0.0 else 0.0
-                es = e - h
-            elif e < -h:
-                tg = c * (e + h) + d * ed
-                tg = tg if tg < 0.0 else 0.0
-                es = e + h
-            wref = M[(R_W1 + ch) * L + b]
-            i_ref = ks * (wref - w)
-            if i_ref > imax:
-                i_ref = imax
-            elif i_ref < -imax:
-                i_ref = -imax
-            u_un = kp * (i_ref - i) + M[(R_T + o + X_XC1) * L + b]
-            u = u_un
-            if u > umax:
-                u = umax
-            elif u < -umax:
-                u = -umax
+            tg, es = _gear_lane(e, ed, h, c, d)
+            u, u_un, i_ref = _amplifier_lane(i, M[(R_T + o + X_XC1) * L + b], w, M[(R_W1 + ch) * L + b],
+                                             ks, imax, kp, umax)
             M[(rd + o + X_I1) * L + b] = (u - r * i - k * w) / ll
             M[(rd + o + X_XC1) * L + b] = ki * (i_ref - i) + kaw * (u - u_un)
             M[(rd + o + X_W1) * L + b] = (k * i - bm * w - tg / n) / jm
