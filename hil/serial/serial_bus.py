@@ -50,7 +50,7 @@ class SerialBus(can.BusABC):
     Each (re)open sends a HELLO.  ``wait=False`` makes the first open failure
     an error (a mistyped device name); ``wait=True`` keeps trying.
 
-    Args: channel = the port URL (see :func:`open_port`) unless ``port`` (an
+    Args: channel = the port URL (see :func:`hil.serial.port.open_port`) unless ``port`` (an
     open port object) is given; baudrate [bit/s] (default: the link budget's
     rate for the default cycle); link = :class:`~hil.serial.link.LinkMap`.
     """
