@@ -3,7 +3,8 @@
     res = run_bench(params, Threads(), "out")                   # the demo: threads on the virtual bus
     res = run_bench(params, Processes(transport="udp"), "out")  # plant and board as processes
     res = run_bench(params, Attached(bus), "out")               # nodes (or a real board) already on a bus
-    res = run_bench(params, SerialBoard(...), "out")            # hil.serial.board: the board behind a UART
+    res = run_bench(params, SerialChain(), "out")               # hil.serial.board: the board behind a UART
+    res = run_bench(params, pil, "out", stop_event=pil.run_stop)  # pil = hil.serial.pil.Pil(): firmware on QEMU
 
 A run is always the same three steps:
 
@@ -13,14 +14,17 @@ A run is always the same three steps:
    node thread is raised after the shutdown, never swallowed;
 2. the :class:`hil.bench.host.Host` performs the run on the host's bus, recording every
    frame (:class:`hil.wire.recorder.Recorder`);
-3. :func:`finish` analyses the record (:func:`hil.bench.analysis.analyze`), lets the hooks
-   add to the results (fault injection: ``results["faults"]``) and writes the report.
+3. :func:`finish` analyses the record (:func:`hil.bench.analysis.analyze`), lets the topology
+   and the hooks add to the results (PIL: ``results["pil"]``; fault injection:
+   ``results["faults"]``) and writes the report.
 
 A run that ends in an error still writes ``report.json`` (``pass`` false, the error), and
 the host says STOP on its way out, so attached nodes are not left mid-run.
 
 A topology is a :class:`Topology` subclass with a ``start(started, params, clock, out_dir)``
-method that fills in :class:`Started` and registers its clean-ups on ``started.stack``.
+method that fills in :class:`Started` and registers its clean-ups on ``started.stack``; its
+clean-ups may amend ``started.record`` (the host's record, set when the run has ended), and its
+``annotate(results)`` may add to the results.
 Hooks (``hooks=``) are objects with optional ``start(started)``, ``stop()`` and
 ``annotate(results)`` methods (:class:`hil.faults.injection.FaultArm`).
 """
@@ -48,7 +52,7 @@ from hil.params import Params
 from hil.wire.recorder import Recorder, Stamps
 
 __all__ = ["Attached", "BenchResult", "NodeThread", "Processes", "Started", "Threads", "Topology",
-           "child_popen", "finish", "run_bench", "started_nodes", "TRANSPORTS"]
+           "child_popen", "finish", "run_bench", "started_nodes", "switch_interval", "TRANSPORTS"]
 
 TRANSPORTS = ("udp", "hub")
 
@@ -73,6 +77,7 @@ class Started:
     plant: object = None
     board: object = None
     host: Host | None = None
+    record: HostRecord | None = None                          # the host's record, once its run has ended
     plant_stats: Callable[[], dict | None] = lambda: None     # read after the nodes have stopped
     errors: list = field(default_factory=list)                # errors of the node threads
     extras: dict = field(default_factory=dict)                # topology-specific results (serial: bridge)
@@ -106,6 +111,9 @@ class Topology:
 
     def start(self, s: Started, params: Params, clock: str, out_dir: Path) -> None:
         raise NotImplementedError
+
+    def annotate(self, results: dict) -> None:
+        """Add what only this topology knows to the analysed results (default: nothing)."""
 
 
 @contextlib.contextmanager
@@ -306,7 +314,8 @@ def started_nodes(topology: Topology, params: Params, clock: str, out_dir: Path)
 
 def finish(rec: HostRecord, params: Params, clock: str, out_dir: Path, recorder: Recorder | None,
            plant_stats: dict | None, report: bool, max_miss_rate: float, hooks=()) -> BenchResult:
-    """Analyse a run, let the hooks annotate the results, write the report; the :class:`BenchResult`."""
+    """Analyse a run, let the hooks (the topology first) annotate the results, write the report;
+    the :class:`BenchResult`."""
     if recorder is not None:
         recorder.stop()
     res = analyze(rec, params, clock=clock, plant_stats=plant_stats, max_miss_rate=max_miss_rate)
@@ -350,7 +359,7 @@ def run_bench(params: Params, topology: Topology, out_dir: str | Path = ".", *, 
                     h.start(s)
                 if hasattr(h, "stop"):
                     s.stack.callback(h.stop)
-            rec = s.host.run()
+            s.record = s.host.run()
     except BaseException as e:
         if recorder is not None:
             recorder.stop()
@@ -358,6 +367,7 @@ def run_bench(params: Params, topology: Topology, out_dir: str | Path = ".", *, 
             from hil.bench.report import write_error_report
             write_error_report(e, params, clock, out_dir)
         raise
-    res = finish(rec, params, clock, out_dir, recorder, s.plant_stats(), report, max_miss_rate, hooks)
+    res = finish(s.record, params, clock, out_dir, recorder, s.plant_stats(), report, max_miss_rate,
+                 (topology, *hooks))
     res.extras = s.extras
     return res
