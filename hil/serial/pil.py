@@ -1,23 +1,28 @@
 """Processor in the loop: the C board as firmware on an emulated Cortex-M4, on the bench.
 
 ``plant node ── CAN (virtual) ── bridge ══ TCP 127.0.0.1 (QEMU UART0) ══ firmware on mps2-an386``
-with the harness on the same CAN bus.  :func:`run_pil` builds the image if it is stale
+with the harness on the same CAN bus.  :class:`Pil` is that bench as a topology of the one
+runner (:func:`hil.bench.runner.run_bench`): it builds the image if it is stale
 (:func:`hil.serial.firmware.build_image`), boots QEMU (:class:`hil.serial.qemu.QemuBoard`),
-starts the bridge and the plant as threads, runs the harness (the same :class:`Host` and
-:func:`analyze` as every other bench run) and adds what only a target can tell: the firmware's
-instructions per step and its link counters (the DIAG frames), the bytes per cycle on the
-UART both ways, the boot time to the first HELLO and QEMU's exit.  See docs/pil.md.
+starts the bridge and the plant as threads; the runner's :class:`Host` and :func:`analyze` do
+the run as in every other bench run, and :class:`Pil` adds what only a target can tell: the
+firmware's instructions per step and its link counters (the DIAG frames), the bytes per cycle
+on the UART both ways, the boot time to the first HELLO and QEMU's exit.  :func:`run_pil` is
+the one call of it; see docs/pil.md.
 """
 from __future__ import annotations
 
 import os
-import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..bench.runner import BenchResult, NodeThread, Started, Topology, run_bench, switch_interval
 from ..params import Params
+
+__all__ = ["ICOUNT_SHIFT", "Pil", "PilResult", "QemuBoardNode", "attribute_commands", "format_target", "run_pil",
+           "target_figures"]
 
 #: -icount shift for exact instruction counts (docs/pil.md); realtime runs go without icount
 ICOUNT_SHIFT = 10
@@ -25,7 +30,7 @@ ICOUNT_SHIFT = 10
 
 @dataclass
 class PilResult:
-    bench: object               # hil.bench.harness.BenchResult
+    bench: BenchResult
     bridge: dict
     target: dict
 
@@ -51,138 +56,184 @@ def target_figures(diag: dict, icount: bool) -> dict:
             "coeffs_status": diag.get("coeffs_status")}
 
 
+def _firmware_link(qemu, bus, *, lean: bool, **bridge_kw):
+    """The host side of the firmware's UART (a :class:`SerialBus` on QEMU's socket) and a bridge
+    from ``bus`` to it; ``lean``: the PIL link (:func:`run_pil`).  Returns ``(link, bridge)``, not started."""
+    from . import firmware as fw
+    from .bridge import Bridge, SerialBus
+    link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False, lead_delimiter=not lean)
+    return link, Bridge(bus, link, forward=fw.NODE_CONSUMES if lean else None, **bridge_kw)
+
+
+class Pil(Topology):
+    """The firmware in QEMU behind the serial bridge, the plant as a thread (the module doc's picture).
+
+    Run it as ``run_bench(params, pil, out_dir, stop_event=pil.run_stop)``: :attr:`run_stop`, the
+    host's stop, is set by ``stop_event`` (the caller's) and by the board's loss (QEMU exited).
+    ``icount``: QEMU -icount (None: on in lockstep); ``lean``: the PIL link (:func:`run_pil`);
+    ``silence_s`` [s]: the bridge's board-silence threshold; ``cmd_timeout`` [s]: the plant's;
+    ``during(qemu, bridge)``: runs in a thread alongside.  On the way out, every node stopped, the
+    commands get the cycle the bridge's journal names (:func:`attribute_commands`) in the record
+    the runner analyses; :meth:`annotate` adds ``results["pil"]`` and, if QEMU died, a failed
+    check.  Afterwards: :attr:`target` (the figures only a target gives), :attr:`bridge_report`.
+    One instance per run (it keeps the run's state).
+    """
+
+    def __init__(self, *, icount: bool | None = None, lean: bool = True, silence_s: float = 0.05,
+                 cmd_timeout: float = 1.0, during=None, stop_event: threading.Event | None = None):
+        self.icount, self.lean, self.silence_s, self.cmd_timeout = icount, lean, silence_s, cmd_timeout
+        self.during, self.stop_event = during, stop_event
+        self.run_stop = threading.Event()
+        self.qemu = self.link = self.bridge = self.started = None
+        self.lost: list[str] = []
+        self.t_hello: list[float] = []
+        self.attribution: dict = {}
+        self.target: dict = {}
+        self.bridge_report: dict = {}
+
+    def start(self, s: Started, params: Params, clock: str, out_dir: Path) -> None:
+        import can
+
+        from ..bench.plant_node import PlantNode
+        self.started, self.params = s, params
+        s.stack.callback(self._attribute)            # the last clean-up: every node has stopped
+        self._boot(s, params, clock, out_dir)
+        channel = f"backlash-hil-pil-{os.getpid()}-{time.monotonic_ns()}"
+        buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]     # plant, host, bridge
+        for b in buses:
+            s.stack.callback(b.shutdown)
+        self.qemu.wait_listening()
+        self._start_link(s, buses[2])
+        node_stop = threading.Event()
+        s.plant = PlantNode(buses[0], params, clock, runs=1, stop_event=node_stop, spin_s=0.0,
+                            cmd_timeout=self.cmd_timeout)
+        s.stack.enter_context(switch_interval(5e-4))
+        self.bridge.start()
+        s.stack.callback(self.bridge.stop)
+        threads = [NodeThread(s.plant, s.errors)]
+        for target, args, name in ((self.during, (self.qemu, self.bridge), "during"),
+                                   (self._watch, (node_stop,), "qemu-watch")):
+            if target is not None:
+                threading.Thread(target=target, args=args, name=name, daemon=True).start()
+        s.stack.callback(lambda: [t.close() for t in threads])
+        s.stack.callback(self._drain)                # the first clean-up: the host's run has ended
+        s.host_bus, s.plant_stats = buses[1], s.plant.timing_stats
+        s.extras.update(channel=channel, bridge=self.bridge)
+        self.t_run = time.perf_counter()
+
+    def _boot(self, s: Started, params: Params, clock: str, out_dir: Path) -> None:
+        """Build the image (if stale) and start QEMU on it; QEMU's exit code lands in :attr:`qemu_exit`."""
+        from . import firmware as fw
+        from .qemu import QemuBoard
+        self.icount_on = (clock == "lockstep") if self.icount is None else self.icount
+        t0 = time.perf_counter()
+        self.image = fw.build_image(params, sync=(clock == "lockstep"))
+        self.t_build = time.perf_counter() - t0
+        self.qemu = QemuBoard(self.image.elf, icount_shift=ICOUNT_SHIFT if self.icount_on else None,
+                              log=out_dir / "qemu.log").start()
+        self.qemu_exit = None
+
+        def _stop():
+            self.qemu_exit = self.qemu.stop()
+        s.stack.callback(_stop)
+
+    def _start_link(self, s: Started, bus) -> None:
+        """The firmware's UART and the bridge to ``bus`` (journal on); the first HELLO's time is kept."""
+        self.link, self.bridge = _firmware_link(self.qemu, bus, lean=self.lean, silence_s=self.silence_s,
+                                                journal=True)
+        s.stack.callback(self.link.shutdown)
+        on_hello = self.link.on_hello
+
+        def _hello(f):
+            self.t_hello.append(time.perf_counter())
+            on_hello(f)
+        self.link.on_hello = _hello
+
+    def _board_gone(self) -> bool:
+        """True (the loss noted once in :attr:`lost`) if QEMU has exited."""
+        if not self.qemu.alive() and not self.lost:
+            self.lost.append(f"QEMU exited with {self.qemu.proc.returncode} during the run")
+        return bool(self.lost)
+
+    def _watch(self, node_stop: threading.Event) -> None:
+        """Thread: forward the caller's stop, and stop the run when QEMU exits."""
+        while not node_stop.is_set():
+            if self.stop_event is not None and self.stop_event.is_set():
+                self.run_stop.set()
+            if self._board_gone():
+                self.run_stop.set()
+            node_stop.wait(0.02)
+
+    def _drain(self) -> None:
+        """After the host's run: wait up to 1.5 s for the DIAG frames the firmware sends after the final burst."""
+        self.t_run = time.perf_counter() - self.t_run
+        if self.started.record is None:              # the run ended in an error
+            return
+        n_diag = self.link.diag_frames
+        t_end = time.monotonic() + 1.5
+        while self.link.diag_frames < n_diag + 3 and time.monotonic() < t_end and self.qemu.alive():
+            time.sleep(0.01)
+        self._board_gone()
+
+    def _attribute(self) -> None:
+        """Give each recorded command the cycle the bridge's journal names, where the tags got it wrong."""
+        rec = self.started.record
+        if rec is None or self.bridge is None:
+            return
+        cmd, self.attribution = attribute_commands(rec, self.bridge.journal)
+        if cmd is not None and self.attribution["differs"]:
+            from ..bench.analysis import shadow_check
+            harness_view = shadow_check(rec, self.params)["integer_exact_mismatches"]
+            rec.cmd = cmd
+            self.attribution["mismatches_with_tag_unwrap"] = harness_view
+
+    def annotate(self, results: dict) -> None:
+        """``results["pil"]``: the attribution, the target's figures, the bridge's and link's reports."""
+        from . import firmware as fw
+        rec = self.started.record
+        bre = self.bridge_report = self.bridge.report()
+        lk = bre["link"]
+        n_done = max(1, len(rec.fb))
+        diag = fw.decode_diag(self.link.diag_pages)
+        self.target = {
+            "image": str(self.image.elf), "build_s": self.t_build, "sizes": fw.image_sizes(self.image.elf),
+            "icount_shift": ICOUNT_SHIFT if self.icount_on else None, "qemu_exit": self.qemu_exit,
+            "board_lost": self.lost[0] if self.lost else None,
+            "boot_to_hello_s": (self.t_hello[0] - self.qemu.t_spawn) if self.t_hello else None,
+            "run_s": self.t_run, "cycles_per_s": len(rec.fb) / self.t_run if self.t_run > 0 else None,
+            "bytes_per_cycle": {"down": lk["tx_bytes"] / n_done, "up": lk["rx_bytes"] / n_done},
+            "firmware": target_figures(diag, self.icount_on), "diag_raw": diag,
+        }
+        results["pil"] = {"attribution": self.attribution, "target": self.target,
+                          "bridge": {k: v for k, v in bre.items() if k != "link"}, "link_host": lk}
+        if self.lost:
+            results["pass"] = False
+            results["checks"].append({"name": "board alive (QEMU)", "ok": False, "detail": self.lost[0]})
+
+
 def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep", n_cycles: int | None = None,
             lead: int = 4, record: bool = True, report: bool = True, stop_event: threading.Event | None = None,
             max_miss_rate: float = 1e-3, icount: bool | None = None, silence_s: float = 0.05,
             cmd_timeout: float = 1.0, during=None, progress=None, log_files=None, lean: bool = True) -> PilResult:
-    """One PIL run (see the module docstring); ``during(qemu, bridge)`` runs in a thread alongside
-    (fault tests: kill QEMU).  ``icount`` defaults to True in lockstep, False in realtime.
-    ``lean``: the PIL link (docs/serial-link.md): relay only what the firmware consumes
+    """One PIL run: :func:`hil.bench.runner.run_bench` on :class:`Pil` (see the module docstring).
+
+    ``during(qemu, bridge)`` runs in a thread alongside (fault tests: kill QEMU).  ``icount``
+    defaults to True in lockstep, False in realtime.  ``lean``: the PIL link
+    (docs/serial-link.md): relay only what the firmware consumes
     (:data:`hil.serial.firmware.NODE_CONSUMES`), no leading delimiter on the noiseless socket;
-    False: the bytes ``backlash-hil bridge`` sends a real board.
-    ``log_files``: recording files (suffix picks the format), default out_dir/bus.blf and bus.log."""
-    import can
-
-    from ..bench.harness import BenchResult, Host, analyze
-    from ..bench.plant_node import PlantNode
-    from ..wire.recorder import Recorder
-    from . import firmware as fw
-    from .bridge import Bridge, SerialBus
-    from .qemu import QemuBoard
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    icount = (clock == "lockstep") if icount is None else icount
-    t0 = time.perf_counter()
-    img = fw.build_image(params, sync=(clock == "lockstep"))
-    t_build = time.perf_counter() - t0
-    qemu = QemuBoard(img.elf, icount_shift=ICOUNT_SHIFT if icount else None, log=out_dir / "qemu.log").start()
-    channel = f"backlash-hil-pil-{os.getpid()}-{time.monotonic_ns()}"
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]     # plant, host, bridge
-    recorder = Recorder(out_dir / "bus", files=log_files) if record else None
-    node_stop = threading.Event()
-    link = bridge = None
-    t_hello: list[float] = []
-    lost: list[str] = []
-    errors: list[BaseException] = []
-    old_si = sys.getswitchinterval()
-    try:
-        qemu.wait_listening()
-        link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False, lead_delimiter=not lean)
-        bridge = Bridge(buses[2], link, silence_s=silence_s, journal=True,
-                        forward=fw.NODE_CONSUMES if lean else None)
-        on_hello = link.on_hello
-
-        def _hello(f):
-            t_hello.append(time.perf_counter())
-            on_hello(f)
-        link.on_hello = _hello
-        plant = PlantNode(buses[0], params, clock, runs=1, stop_event=node_stop, spin_s=0.0,
-                          cmd_timeout=cmd_timeout)
-
-        def _serve():
-            try:
-                plant.serve()
-            except BaseException as e:      # surfaced below, never swallowed
-                errors.append(e)
-        threads = [threading.Thread(target=_serve, name="PlantNode", daemon=True)]
-        if during is not None:
-            threads.append(threading.Thread(target=during, args=(qemu, bridge), name="during", daemon=True))
-        run_stop = threading.Event()          # the user's stop, or the board lost
-
-        def _watch():
-            while not node_stop.is_set():
-                if stop_event is not None and stop_event.is_set():
-                    run_stop.set()
-                if not qemu.alive() and not lost:
-                    lost.append(f"QEMU exited with {qemu.proc.returncode} during the run")
-                    run_stop.set()
-                node_stop.wait(0.02)
-        threads.append(threading.Thread(target=_watch, name="qemu-watch", daemon=True))
-        sys.setswitchinterval(5e-4)
-        bridge.start()
-        for t in threads:
-            t.start()
-        host = Host(buses[1], params, n_cycles, recorder=recorder, lead=lead, stop_event=run_stop, clock=clock,
-                    progress=progress)
-        t_run = time.perf_counter()
-        rec = host.run()
-        t_run = time.perf_counter() - t_run
-        n_diag = link.diag_frames
-        t_end = time.monotonic() + 1.5          # the firmware sends its figures after the final burst
-        while link.diag_frames < n_diag + 3 and time.monotonic() < t_end and qemu.alive():
-            time.sleep(0.01)
-        if not qemu.alive() and not lost:
-            lost.append(f"QEMU exited with {qemu.proc.returncode} during the run")
-    finally:
-        node_stop.set()
-        sys.setswitchinterval(old_si)
-        if bridge is not None:
-            bridge.stop()
-        if link is not None:
-            link.shutdown()
-        rc = qemu.stop()
-        for b in buses:
-            b.shutdown()
-        if recorder is not None:
-            recorder.stop()
-    if errors:
-        raise errors[0]
-    res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
-    cmd, attribution = attribute_commands(rec, bridge.journal)
-    if cmd is not None and attribution["differs"]:
-        import copy
-        harness_view = res["shadow"]["integer_exact_mismatches"]
-        rec = copy.copy(rec)
-        rec.cmd = cmd
-        res = analyze(rec, params, clock=clock, plant_stats=plant.timing_stats(), max_miss_rate=max_miss_rate)
-        attribution["mismatches_with_tag_unwrap"] = harness_view
-    bre = bridge.report()
-    diag = fw.decode_diag(link.diag_pages)
-    lk = bre["link"]
-    n_done = max(1, len(rec.fb))
-    target = {
-        "image": str(img.elf), "build_s": t_build, "sizes": fw.image_sizes(img.elf), "icount_shift":
-        ICOUNT_SHIFT if icount else None, "qemu_exit": rc,
-        "board_lost": lost[0] if lost else None,
-        "boot_to_hello_s": (t_hello[0] - qemu.t_spawn) if t_hello else None,
-        "run_s": t_run, "cycles_per_s": len(rec.fb) / t_run if t_run > 0 else None,
-        "bytes_per_cycle": {"down": lk["tx_bytes"] / n_done, "up": lk["rx_bytes"] / n_done},
-        "firmware": target_figures(diag, icount), "diag_raw": diag,
-    }
-    res["pil"] = {"attribution": attribution, "target": target, "bridge": {k: v for k, v in bre.items() if k != "link"}, "link_host": lk}
-    if lost:
-        res["pass"] = False
-        res["checks"].append({"name": "board alive (QEMU)", "ok": False, "detail": lost[0]})
-    files = dict(recorder.paths) if recorder is not None else {}
-    if report:
-        from ..bench.report import write_report
-        files.update(write_report(res, out_dir))
-        if "summary" in files:                  # the figures only a target gives, after the bench's summary
-            with open(files["summary"], "a") as fh:
-                fh.write("\n" + format_target(target) + "\n")
-    target["attribution"] = attribution
-    return PilResult(BenchResult(res, rec, {k: str(v) for k, v in files.items()}), bre, target)
+    False: the bytes ``backlash-hil bridge`` sends a real board.  ``cmd_timeout`` [s]: the
+    plant's command watchdog; ``silence_s`` [s]: the bridge's.  ``log_files``: recording files
+    (suffix picks the format), default out_dir/bus.blf and bus.log.
+    """
+    pil = Pil(icount=icount, lean=lean, silence_s=silence_s, cmd_timeout=cmd_timeout, during=during,
+              stop_event=stop_event)
+    res = run_bench(params, pil, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record, report=report,
+                    stop_event=pil.run_stop, max_miss_rate=max_miss_rate, progress=progress, log_files=log_files)
+    if "summary" in res.files:                  # the figures only a target gives, after the bench's summary
+        with open(res.files["summary"], "a") as fh:
+            fh.write("\n" + format_target(pil.target) + "\n")
+    pil.target["attribution"] = pil.attribution
+    return PilResult(res, pil.bridge_report, pil.target)
 
 
 def attribute_commands(rec, journal) -> tuple[list | None, dict]:
@@ -316,15 +367,12 @@ class QemuBoardNode:
             pass
 
     def serve(self) -> None:
-        from .bridge import Bridge, SerialBus
-        from .qemu import QemuBoard
         from . import firmware as fw
+        from .qemu import QemuBoard
         self.qemu = QemuBoard(self.image.elf, icount_shift=ICOUNT_SHIFT if self.icount else None).start()
         try:
             self.qemu.wait_listening()
-            self.link = SerialBus(self.qemu.url, role="host", reconnect_s=0.05, wait=False,
-                                  lead_delimiter=not self.lean)
-            self.bridge = Bridge(self.bus, self.link, forward=fw.NODE_CONSUMES if self.lean else None)
+            self.link, self.bridge = _firmware_link(self.qemu, self.bus, lean=self.lean)
             self._bridge_on_frame = self.link.on_frame
             self.link.on_frame = self._on_frame
             self.bridge.start()
