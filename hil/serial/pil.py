@@ -60,7 +60,8 @@ def _firmware_link(qemu, bus, *, lean: bool, **bridge_kw):
     """The host side of the firmware's UART (a :class:`SerialBus` on QEMU's socket) and a bridge
     from ``bus`` to it; ``lean``: the PIL link (:func:`run_pil`).  Returns ``(link, bridge)``, not started."""
     from . import firmware as fw
-    from .bridge import Bridge, SerialBus
+    from .bridge import Bridge
+    from .serial_bus import SerialBus
     link = SerialBus(qemu.url, role="host", reconnect_s=0.05, wait=False, lead_delimiter=not lean)
     return link, Bridge(bus, link, forward=fw.NODE_CONSUMES if lean else None, **bridge_kw)
 
