@@ -219,10 +219,15 @@ def node_counters(rec: HostRecord) -> dict:
 #: report key <- DBC signal of the nodes' diagnostic pages (PLANT_DIAG, BOARD_STATUS)
 PLANT_COUNTERS = {"bad_dlc": "PD_BadDlc", "bad_crc": "PD_BadCrc", "stale": "PD_Stale", "skipped": "PD_Skipped",
                   "unknown_id": "PD_UnknownId", "late_cmd": "PD_LateCmd", "missing_cmd": "PD_MissingCmd",
-                  "deadline_miss": "PD_DeadlineMiss"}
+                  "deadline_miss": "PD_DeadlineMiss", "secoc_auth_failed": "PD_AuthFail",
+                  "secoc_not_fresh": "PD_NotFresh", "secoc_unauthenticated": "PD_Unauth"}
 BOARD_COUNTERS = {"mode": "BS_Mode", "sat_w1": "BS_SatW1", "sat_w2": "BS_SatW2", "bad_dlc": "BS_BadDlc",
                   "bad_crc": "BS_BadCrc", "stale": "BS_Stale", "skipped": "BS_Skipped", "unknown_id": "BS_UnknownId",
-                  "missing_sp": "BS_MissingSp", "late_sp": "BS_LateSp", "sat_x": "BS_SatInt", "steps": "BS_Steps"}
+                  "missing_sp": "BS_MissingSp", "late_sp": "BS_LateSp", "sat_x": "BS_SatInt", "steps": "BS_Steps",
+                  "secoc_auth_failed": "BS_AuthFail", "secoc_not_fresh": "BS_NotFresh",
+                  "secoc_unauthenticated": "BS_Unauth"}
+#: the SecOC counters (present only when the nodes run with a key): refused run-control frames
+SECOC_REFUSED = ("secoc_auth_failed", "secoc_not_fresh", "secoc_unauthenticated")
 
 
 
@@ -237,6 +242,17 @@ def _lost_sync(sh: dict) -> str:
         return ""
     return (f" (all after cycle {k0}, whose feedback the harness did not receive: the replay cannot follow "
             f"the board's state past it)")
+
+
+def _secoc_check(nodes: dict, check) -> None:
+    """Informational (never fails the run, the frames were refused): the run-control frames the
+    nodes refused under SecOC, by node and reason; absent when the nodes run without a key."""
+    sec = {node: {k[6:]: c[k] for k in SECOC_REFUSED if c.get(k)} for node, c in nodes.items()
+           if any(k in c for k in SECOC_REFUSED)}
+    if sec:
+        n = sum(sum(v.values()) for v in sec.values())
+        check("run control authenticated (SecOC)", None,
+              f"{n} run-control frames refused: {sec}" if n else "every node under SecOC, none refused")
 
 
 def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: float, tr) -> list[dict]:
@@ -267,6 +283,7 @@ def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: f
     errs = {node: {e: c.get(e, 0) for e in RX_ERRORS if c.get(e, 0)} for node, c in nodes.items()}
     check("no bad frames on the bus", not any(errs.values()),
           "none" if not any(errs.values()) else f"{errs}")
+    _secoc_check(nodes, check)
     check("drive metrics computed", tr is not None, f"{len(tr.t) if tr is not None else 0} status snapshots")
     return checks
 

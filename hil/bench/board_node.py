@@ -62,7 +62,8 @@ class BoardNode(Node):
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  idle_timeout: float | None = None, rt_priority: int | None = None, runs: int | None = None,
-                 watchdog_periods: int | None = None, recover_periods: int | None = None, impl: str = "python"):
+                 watchdog_periods: int | None = None, recover_periods: int | None = None, impl: str = "python",
+                 secoc=None):
         if watchdog_periods is None:
             watchdog_periods = params.watchdog.board_periods
         if recover_periods is None:
@@ -73,7 +74,8 @@ class BoardNode(Node):
                                  f"got {v!r}")
         super().__init__(bus, proto, tx=["BOARD_COMMAND", "BOARD_STATUS", "BOARD_HEARTBEAT"],
                          rx=["PLANT_FEEDBACK", "HOST_SETPOINT", "HOST_HEARTBEAT"], stop_event=stop_event,
-                         rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs)
+                         rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs, secoc=secoc)
+        self._status_pages = 5 if secoc is not None else 4    # page 4 (SECOC) only with a key
         self.watchdog_periods = watchdog_periods
         self.recover_periods = recover_periods
         self.params = params
@@ -114,6 +116,10 @@ class BoardNode(Node):
                 "BS_BadDlc": s(rx.bad_dlc), "BS_BadCrc": s(rx.bad_crc), "BS_Stale": s(rx.stale),
                 "BS_Skipped": s(rx.skipped), "BS_UnknownId": s(rx.unknown_id), "BS_MissingSp": s(self.missing_sp),
                 "BS_LateSp": s(self.late_sp), "BS_SatInt": s(st.sat_x), "BS_Steps": self.steps & 0xFFFF}
+        if page == 4:
+            sec = self.secoc_stats
+            vals |= {"BS_AuthFail": s(sec.auth_failed), "BS_NotFresh": s(sec.not_fresh),
+                     "BS_Unauth": s(sec.unauthenticated)}
         return self.proto.values_of("BOARD_STATUS", page, vals)
 
     def _status(self, page: int) -> None:
@@ -132,7 +138,7 @@ class BoardNode(Node):
         elif name == "HOST_SETPOINT":
             self._on_setpoint(nib, vals[0])
         else:
-            self.on_host_state(nib)
+            self.on_run_control(name, nib, msg.data)
 
     def _on_setpoint(self, tag: int, phi_c: int) -> None:
         pend = self._pending
@@ -239,7 +245,7 @@ class BoardNode(Node):
         self.steps += 1
         if self.steps % self._div_bs == 0:
             self._status(self._status_page)
-            self._status_page = (self._status_page + 1) % 4
+            self._status_page = (self._status_page + 1) % self._status_pages
 
     def on_run_edge(self) -> None:
         self.board.board_reset(self.st)
@@ -271,7 +277,7 @@ class BoardNode(Node):
 
     def final_burst(self) -> None:
         """All status pages and a heartbeat at once (end of a run, shutdown)."""
-        for page in range(4):
+        for page in range(self._status_pages):
             self._status(page)
         self._heartbeat(force=True)
 

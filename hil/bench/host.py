@@ -83,12 +83,12 @@ class Host(Node):
                  lead: int = 4, proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  start_timeout: float = 20.0, stall_timeout: float = 5.0, end_timeout: float = 2.0,
                  guidance: np.ndarray | None = None, clock: str = "lockstep", poll_s: float | None = None,
-                 progress=None, end_grace: float = 1.0):
+                 progress=None, end_grace: float = 1.0, secoc=None):
         if not 1 <= lead <= 7:
             raise ValueError(f"lead must be 1..7 cycles (tags are 4 bits), got {lead!r}")
         super().__init__(bus, proto, tx=["HOST_SETPOINT", "HOST_HEARTBEAT"],
                          rx=["PLANT_FEEDBACK", "BOARD_COMMAND", "PLANT_STATUS", "PLANT_DIAG", "BOARD_STATUS",
-                             "PLANT_HEARTBEAT", "BOARD_HEARTBEAT"], stop_event=stop_event)
+                             "PLANT_HEARTBEAT", "BOARD_HEARTBEAT"], stop_event=stop_event, secoc=secoc)
         self.clock = clock
         self.progress = progress          # progress(cycles_done, n_cycles), about once a second
         self.poll_s = poll_s
@@ -234,21 +234,23 @@ class Host(Node):
             if msg is None:
                 if self._t_past_end is not None and now - self._t_past_end > self.end_grace:
                     break
-                if now - t_last > self.stall_timeout:
-                    rec.aborted = f"bus stalled: no frame for {self.stall_timeout:g} s at cycle {self._k_fb}"
+                if self._stalled(rec, now, t_last):
                     break
                 self._heartbeat()
                 if stop_ev.is_set():
                     rec.aborted = "interrupted"
                     break
                 continue
-            t_last = now
             rec.frames += 1
             r = feed(msg)
-            if recorder is not None:
-                if lockstep_stamps and r is not None and msg.arbitration_id == id_fb:
+            if r is not None and msg.arbitration_id == id_fb:
+                t_last = now                  # the stall clock: valid feedback, not just any frame
+                if lockstep_stamps:
                     recorder.new_cycle(self._fb_cycle(r[1]))     # this feedback opens its cycle
+            if recorder is not None:
                 recorder(msg)
+            if t_last != now and self._stalled(rec, now, t_last):
+                break
             if r is not None and handlers[msg.arbitration_id](rec, r[0], r[1], r[2], msg):
                 break
             if self._t_past_end is not None and now - self._t_past_end > self.end_grace:
@@ -268,6 +270,24 @@ class Host(Node):
             self.progress(min(self._k_fb + 1, self.n), self.n)
         self.finish(rec)
         return rec
+
+    def _stalled(self, rec: HostRecord, now: float, t_fb: float) -> bool:
+        """No valid feedback for ``stall_timeout`` (other frames do not count: a flood of foreign or
+        refused frames must not hide a stopped plant); sets ``rec.aborted``."""
+        if self._t_past_end is not None or now - t_fb <= self.stall_timeout:
+            return False
+        rec.aborted = (f"bus stalled: no valid feedback for {self.stall_timeout:g} s at cycle {self._k_fb} "
+                       f"({rec.frames} frames received in all)") + self._not_started(rec)
+        return True
+
+    def _not_started(self, rec: HostRecord) -> str:
+        """Why a run never began, when the nodes' heartbeats say they did not take the host's RUN."""
+        idle = [n for n, st in (("plant", rec.plant_state), ("board", rec.board_state)) if st != P.STATE_RUN]
+        if self._k_fb >= 0 or not idle:
+            return ""
+        how = "with" if self.secoc is not None else "without"
+        return (f"; the {' and the '.join(idle)} never took the host's RUN (host {how} a SecOC key: "
+                f"every node needs the same key as the host, and clocks that agree within the freshness window)")
 
     def _fb_cycle(self, tag: int) -> int:
         """The cycle of a feedback with this tag: the next one after the last, modulo 16."""

@@ -9,6 +9,11 @@ paused (:func:`gc_paused`), and turns the host heartbeat into RUN and STOP edges
 into :attr:`Node.rx_lifetime` and starts from zero, so a bad frame in one run does not
 fail the next one against the same long-lived node (issue 13 item 2).
 
+With a SecOC key (``secoc``, :class:`hil.wire.secoc.SecOC`) the host sends
+``HOST_HEARTBEAT_SEC`` instead of ``HOST_HEARTBEAT``, and the plant and the board act only on
+an authenticated, fresh one (:meth:`Node.on_run_control`); the frames they refuse are counted
+in :attr:`Node.secoc_stats` and reported on their SECOC diagnostic page.
+
 A subclass names its heartbeat (``HEARTBEAT``) and implements :meth:`Node.on_frame` and,
 if it needs to act between frames, :meth:`Node.on_poll`.
 """
@@ -23,8 +28,13 @@ from typing import Iterator
 import can
 
 from hil.wire import protocol as P
+from hil.wire.secoc import SecocStats
 
-__all__ = ["Node", "gc_paused"]
+__all__ = ["Node", "gc_paused", "HEARTBEAT_S", "PLAIN_RUN_CONTROL", "SECURED_RUN_CONTROL"]
+
+#: the host's run-control frame, plain and secured (SecOC, hil/wire/secoc.py)
+PLAIN_RUN_CONTROL = "HOST_HEARTBEAT"
+SECURED_RUN_CONTROL = "HOST_HEARTBEAT_SEC"
 
 #: heartbeat period [s] of every node (the DBC's cycle time of the *_HEARTBEAT frames)
 HEARTBEAT_S = 0.1
@@ -58,12 +68,21 @@ class Node:
 
     def __init__(self, bus, proto: P.Protocol | None, *, tx: list[str], rx: list[str],
                  stop_event: threading.Event | None = None, rt_priority: int | None = None,
-                 idle_timeout: float | None = None, runs: int | None = None):
+                 idle_timeout: float | None = None, runs: int | None = None, secoc=None):
         self.bus = bus
         self.proto = proto or P.default_protocol()
+        self.secoc = secoc
+        if secoc is not None:
+            if self.HEARTBEAT == PLAIN_RUN_CONTROL:       # the host: send the secured heartbeat instead
+                self.HEARTBEAT = SECURED_RUN_CONTROL
+                tx = [SECURED_RUN_CONTROL if n == PLAIN_RUN_CONTROL else n for n in tx]
+            if PLAIN_RUN_CONTROL in rx:                   # a node run by the host: accept the secured one too
+                rx = [*rx, SECURED_RUN_CONTROL]
         self.tx = P.Sender(self.proto, tx)
-        self.rx = P.Receiver(self.proto, rx)
+        secured = {SECURED_RUN_CONTROL: secoc} if secoc is not None and SECURED_RUN_CONTROL in rx else None
+        self.rx = P.Receiver(self.proto, rx, secured=secured)
         self.rx_lifetime = P.RxStats()          # counts of the finished runs (and before the first)
+        self.secoc_lifetime = SecocStats()
         self.stop_event = stop_event or threading.Event()
         self.rt_priority = rt_priority
         self.idle_timeout = idle_timeout
@@ -94,9 +113,33 @@ class Node:
         if force or now - self._t_hb >= HEARTBEAT_S:
             self._t_hb = now
             up = min(int(now - self._t_boot), 0xFFFF)
-            self._send(self._hb_id, self.tx.pack(self.HEARTBEAT, self.state, up))
+            if self.HEARTBEAT == SECURED_RUN_CONTROL:
+                data = self.tx.pack_secured(self.HEARTBEAT, self.state, self.secoc, up)
+            else:
+                data = self.tx.pack(self.HEARTBEAT, self.state, up)
+            self._send(self._hb_id, data)
 
     # ------------------------------------------------------------------ run control
+    @property
+    def secoc_stats(self) -> SecocStats:
+        """This run's SecOC counters (all zero without a key)."""
+        return self.secoc.stats if self.secoc is not None else SecocStats()
+
+    def on_run_control(self, name: str, nib: int, data) -> None:
+        """A host heartbeat that passed the E2E checks (``name`` plain or secured, ``data`` its bytes).
+
+        Without a key only ``HOST_HEARTBEAT`` counts.  With one, only ``HOST_HEARTBEAT_SEC`` (the
+        receiver has verified its authenticator and freshness); a plain one is counted as
+        unauthenticated and ignored."""
+        sec = self.secoc
+        if sec is None:
+            if name == PLAIN_RUN_CONTROL:
+                self.on_host_state(nib)
+        elif name != SECURED_RUN_CONTROL:
+            sec.stats.unauthenticated += 1
+        else:
+            self.on_host_state(nib)
+
     def on_host_state(self, state: int) -> None:
         """A valid host heartbeat: call the RUN / STOP edge handlers on a change of the host's state."""
         prev = self._host_state
@@ -118,6 +161,11 @@ class Node:
         for name in cur.as_dict():
             setattr(life, name, getattr(life, name) + getattr(cur, name))
         self.rx.stats = P.RxStats()
+        if self.secoc is not None:
+            cur, life = self.secoc.stats, self.secoc_lifetime
+            for name, v in cur.as_dict().items():
+                setattr(life, name, getattr(life, name) + v)
+            self.secoc.stats = SecocStats()
 
     def rx_totals(self) -> dict:
         """Lifetime receive counters (every run and the idle time between) of this node."""

@@ -92,7 +92,7 @@ class PlantNode(Node):
                  max_cycles: int | None = None, runs: int | None = None, spin_s: float = 2.0e-4,
                  proto: P.Protocol | None = None, stop_event: threading.Event | None = None,
                  idle_timeout: float | None = None, rt_priority: int | None = None,
-                 watchdog_periods: int | None = None, recover_periods: int | None = None):
+                 watchdog_periods: int | None = None, recover_periods: int | None = None, secoc=None):
         if watchdog_periods is None:
             watchdog_periods = params.watchdog.plant_periods
         if recover_periods is None:
@@ -104,9 +104,11 @@ class PlantNode(Node):
             raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         super().__init__(bus, proto, tx=["PLANT_FEEDBACK", "PLANT_MOTOR", "PLANT_STATUS", "PLANT_DIAG",
                                          "PLANT_HEARTBEAT"], rx=["BOARD_COMMAND", "HOST_HEARTBEAT"],
-                         stop_event=stop_event, rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs)
+                         stop_event=stop_event, rt_priority=rt_priority, idle_timeout=idle_timeout, runs=runs,
+                         secoc=secoc)
         self.watchdog_periods = watchdog_periods
         self.recover_periods = recover_periods
+        self._diag_pages = 4 if secoc is not None else 3     # page 3 (SECOC) only with a key
         self.amp_disabled = False
         self.wd_log: list[tuple[str, int, str]] = []     # (event, cycle k, reason)
         self.params = params
@@ -152,6 +154,10 @@ class PlantNode(Node):
                 "PD_MissingCmd": s(c.missing_cmd), "PD_DeadlineMiss": s(c.deadline_miss),
                 "PD_ClockMode": P.CLOCK_REALTIME if self.clock == "realtime" else P.CLOCK_LOCKSTEP,
                 "PD_State": self.state}
+        if page == 3:
+            sec = self.secoc_stats
+            vals |= {"PD_AuthFail": s(sec.auth_failed), "PD_NotFresh": s(sec.not_fresh),
+                     "PD_Unauth": s(sec.unauthenticated)}
         self._send(self.proto.ID_DIAG, self.tx.pack_named("PLANT_DIAG", page, vals))
 
     def _handle(self, msg, want_tag: int | None):
@@ -171,7 +177,7 @@ class PlantNode(Node):
                 if back and idx >= 0:
                     self.timing.turnaround.append(time.perf_counter() - self.timing.fb_t[idx])
             return None
-        self.on_host_state(nib)          # HOST_HEARTBEAT
+        self.on_run_control(name, nib, msg.data)          # HOST_HEARTBEAT(_SEC)
         return None
 
     def on_run_edge(self) -> None:
@@ -213,7 +219,7 @@ class PlantNode(Node):
                 self._loop(realtime=self.clock == "realtime")
             finally:
                 self.state = P.STATE_STOP
-                for page in (0, 1, 2):
+                for page in range(self._diag_pages):
                     self._diag(page)
                 self._heartbeat(force=True)
                 self.state = P.STATE_READY
@@ -255,7 +261,7 @@ class PlantNode(Node):
                 self._send_status_page(k, (k // se) % 3, w1, w2, missing)
             if k % div_pd == 0:
                 self._diag(self._diag_page)
-                self._diag_page = (self._diag_page + 1) % 3
+                self._diag_page = (self._diag_page + 1) % self._diag_pages
             self._heartbeat()
             # 4. integrate one period
             s = plant.step(w1, w2)

@@ -213,12 +213,13 @@ class SerialChain(Topology):
 
     def __init__(self, *, board_process: bool = False, baudrate: int | None = None, silence_s: float = 0.05,
                  status_every: int | None = None, plant_kwargs: dict | None = None, during=None,
-                 switch_interval: float = 5e-4):
+                 switch_interval: float = 5e-4, bridge_kwargs: dict | None = None):
         if board_process and during is not None:
             raise ValueError("fault scenarios (during=...) need the board in this process (board_process=False)")
         self.board_process, self.baudrate, self.silence_s = board_process, baudrate, silence_s
         self.status_every, self.plant_kwargs, self.during = status_every, dict(plant_kwargs or {}), during
         self.switch_interval = switch_interval
+        self.bridge_kwargs = dict(bridge_kwargs or {})      # e.g. secoc=... (hil.serial.run_control)
 
     def _board(self, s: Started, params: Params, clock: str, out_dir) -> tuple[str, int]:
         """Start the board (thread or process); its stats land in ``s.extras["board_stats"]`` at the end."""
@@ -249,7 +250,7 @@ class SerialChain(Topology):
         link = SerialBus(peer, role="host", baudrate=baud, reconnect_s=0.02, wait=True)
         s.stack.callback(link.shutdown)
         s.stack.enter_context(switch_interval(self.switch_interval))
-        bridge = s.extras["bridge"] = Bridge(buses[2], link, silence_s=self.silence_s)
+        bridge = s.extras["bridge"] = Bridge(buses[2], link, silence_s=self.silence_s, **self.bridge_kwargs)
         s.plant = PlantNode(buses[0], params, clock, status_every=self.status_every, runs=1,
                             **self.plant_kwargs)
         bridge.start()

@@ -6,7 +6,8 @@ board sends come up, everything else is left alone.  It keeps the link statistic
 latencies (:meth:`Bridge.report`, :class:`hil.serial.stats.BridgeStats`).
 
 Frame handling: :meth:`Bridge._relay_down` takes each frame received from the CAN bus
-(CAN -> UART), :meth:`Bridge._relay_up` each frame the board sent (UART -> CAN).
+(CAN -> UART), :meth:`Bridge._relay_up` each frame the board sent (UART -> CAN).  With a SecOC
+key (``secoc``) the run control first passes :class:`hil.serial.run_control.RunControlGate`.
 
 Threads: a bridge runs two relay threads (CAN -> UART, UART -> CAN), each
 blocked in I/O almost all of the time.  Times are ``time.perf_counter`` seconds.
@@ -22,6 +23,7 @@ import can
 
 from hil.serial.link import DOWN, MessageType
 from hil.serial.port import POLL_S
+from hil.serial.run_control import RunControlGate
 from hil.serial.serial_bus import ROLE_HOST, SerialBus
 from hil.serial.stats import BridgeStats
 
@@ -59,7 +61,7 @@ class Bridge:
     """
 
     def __init__(self, can_bus, link: SerialBus, silence_s: float = 0.05, journal: bool = False,
-                 forward: Collection[str] | None = None):
+                 forward: Collection[str] | None = None, secoc=None):
         if link.role != ROLE_HOST:
             raise ValueError("the bridge needs the host side of the serial link (role='host')")
         self.can_bus = can_bus
@@ -89,6 +91,8 @@ class Bridge:
         self._fb_of_frame: dict[int, int] = {}           # unwrapped link seq -> n of the FEEDBACK sent under it
         self._sent_abs = -1                              # unwrapped seq of the last frame sent down
         self._ack_abs: int | None = None                 # unwrapped ack of the last COMMAND
+        # SecOC (a key): run control only from an authenticated HOST_HEARTBEAT_SEC (hil.serial.run_control)
+        self.gate = RunControlGate(secoc) if secoc is not None else None
         link.on_hello = self._on_hello
         link.on_frame = self._on_frame
 
@@ -137,6 +141,10 @@ class Bridge:
         """One frame received from the CAN bus at ``now`` [s, perf_counter]: written to the UART if
         the board consumes it (and ``forward`` lets it through), else counted and dropped."""
         st = self.stats
+        if self.gate is not None:
+            msg = self.gate.admit(msg)
+            if msg is None:
+                return
         e = self.link.link.by_id.get(msg.arbitration_id)
         if e is None or e.direction != DOWN or msg.is_extended_id or msg.is_remote_frame \
                 or msg.is_error_frame:
@@ -261,7 +269,7 @@ class Bridge:
                 "board_silences": st.board_silences, "board_silent": st.silent_since is not None,
                 "latency_board": st.latency_board.as_dict(), "latency_down": st.latency_down.as_dict(),
                 "latency_up": st.latency_up.as_dict(), "latency_cycle": st.latency_cycle.as_dict(),
-                "link": self.link.stats()}
+                "link": self.link.stats(), **({"secoc": self.gate.report()} if self.gate is not None else {})}
 
     def format_report(self) -> str:
         st = self.stats

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from hil.serial.framing import MAX_PAYLOAD
 
-__all__ = ["MessageType", "CAN_NAMES", "BOARD_NODE", "DOWN", "UP", "LinkEntry", "LinkMap",
+__all__ = ["MessageType", "CAN_NAMES", "TERMINATED_AT_BRIDGE", "BOARD_NODE", "DOWN", "UP", "LinkEntry", "LinkMap",
            "ROLE_HOST", "ROLE_BOARD"]
 
 
@@ -54,6 +54,11 @@ CAN_NAMES: dict[MessageType, str] = {
     MessageType.COMMAND: "BOARD_COMMAND",
     MessageType.STATUS: "BOARD_STATUS",
     MessageType.HEARTBEAT: "BOARD_HEARTBEAT",
+}
+#: DBC messages the board receives that do not cross the link: the bridge, the board's CAN end,
+#: terminates them (message -> what it does instead).  See hil/wire/secoc.py and docs/serial-link.md.
+TERMINATED_AT_BRIDGE: dict[str, str] = {
+    "HOST_HEARTBEAT_SEC": "the bridge verifies SecOC (--secoc-key) and relays the run control as HOST_HEARTBEAT",
 }
 #: the DBC node the serial link leads to
 BOARD_NODE = "BOARD"
@@ -115,7 +120,7 @@ class LinkMap:
             e = LinkEntry(mtype, name, m.frame_id, m.length, d)
             self.by_type[int(mtype)] = e
             self.by_id[m.frame_id] = e
-        missing = board_msgs - set(CAN_NAMES.values())
+        missing = board_msgs - set(CAN_NAMES.values()) - set(TERMINATED_AT_BRIDGE)
         if missing:
             raise ValueError(f"DBC messages {sorted(missing)} are sent or received by {BOARD_NODE} "
                              f"but have no serial message type (add them to CAN_NAMES)")

@@ -83,13 +83,15 @@ class BusLoad:
 
 
 def bus_load(proto=None, bitrate: float = 1_000_000.0, Ts: float = 1.0e-3,
-             status_every: int | None = None) -> BusLoad:
+             status_every: int | None = None, secured: bool = False) -> BusLoad:
     """Bus load of the bench's frame schedule.
 
     Cyclic frames are sent every ``divider`` control cycles (DBC cycle time at
     the 1 kHz base cycle), so their period scales with ``Ts`` [s]; heartbeats
     (100 ms) are wall-clock periodic.  ``status_every`` overrides the
-    PLANT_STATUS divider (a plant node option).
+    PLANT_STATUS divider (a plant node option).  ``secured``: a SecOC key is configured, so
+    the host sends HOST_HEARTBEAT_SEC (8 bytes) instead of HOST_HEARTBEAT (4 bytes); the
+    SECOC counter pages take turns with the other pages and add no load.
     """
     if proto is None:
         from hil.wire.protocol import default_protocol
@@ -97,7 +99,10 @@ def bus_load(proto=None, bitrate: float = 1_000_000.0, Ts: float = 1.0e-3,
     if bitrate <= 0 or Ts <= 0:
         raise ValueError(f"bitrate and Ts must be > 0, got {bitrate!r}, {Ts!r}")
     out = BusLoad(bitrate=float(bitrate), Ts=float(Ts))
+    left_out = "HOST_HEARTBEAT" if secured else "HOST_HEARTBEAT_SEC"
     for s in sorted(proto.specs.values(), key=lambda s: s.frame_id):
+        if s.name == left_out:
+            continue
         if "HEARTBEAT" in s.name:
             period = s.cycle_ms * 1e-3
         else:

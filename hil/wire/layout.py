@@ -35,7 +35,7 @@ BIT_CONSTANTS = {
 }
 #: constant prefix -> (DBC signal whose value table names the values, signals that must share it)
 ENUM_CONSTANTS = {
-    "STATE_": ("HH_State", ("BH_State", "PH_State", "PD_State", "BS_State")),
+    "STATE_": ("HH_State", ("BH_State", "PH_State", "PD_State", "BS_State", "HS_State")),
     "CLOCK_": ("PD_ClockMode", ()),
 }
 HEADER_BITS = 16          # bytes 0 and 1: CRC, alive counter, nibble

@@ -299,6 +299,17 @@ class Sender:
         """:meth:`pack` of a multiplexed page from raw values by field name (other keys ignored)."""
         return self.pack(name, page, *self.proto.values_of(name, page, mapping))
 
+    def pack_secured(self, name: str, nibble: int, secoc, *values: int) -> bytes:
+        """:meth:`pack` of a secured PDU (``HOST_HEARTBEAT_SEC``): ``values`` are its fields but the last
+        two, which are the freshness byte and the truncated MAC that ``secoc`` (:class:`hil.wire.secoc.SecOC`)
+        computes over the authentic bytes 1..DLC-5 (see hil/wire/secoc.py)."""
+        c = self.counters[name]
+        self.counters[name] = (c + 1) & 0xF
+        fv = secoc.next_freshness()
+        draft = self.proto.pack(name, c, nibble, (*values, fv & 0xFF, 0))
+        mac = secoc.mac(draft[1:-4], fv)
+        return self.proto.pack(name, c, nibble, (*values, fv & 0xFF, int.from_bytes(mac, "little")))
+
 
 @dataclass
 class RxStats:
@@ -327,12 +338,18 @@ class Receiver:
     ignored (counted in ``stats.ignored``, not as errors) without checking.
     ``resync_s``: after this long without a valid frame of an ID the next
     counter value is accepted as is (a restarted sender).
+    ``secured``: message name -> :class:`hil.wire.secoc.SecOC` of the secured PDUs among
+    ``accept``; their authenticator and freshness are verified after the CRC and before the
+    alive counter, so a refused frame (counted in that SecOC's ``stats``) never touches the
+    counter state of the genuine sender's frames.
     """
 
-    def __init__(self, proto: Protocol, accept: Iterable[str], resync_s: float = 0.5):
+    def __init__(self, proto: Protocol, accept: Iterable[str], resync_s: float = 0.5,
+                 secured: Mapping[str, object] | None = None):
         self.proto = proto
         self.stats = RxStats()
         self.resync_s = resync_s
+        self._secured = {proto.spec(n).frame_id: sec for n, sec in (secured or {}).items()}
         self._accept: dict[int, FrameSpec] = {}
         for n in accept:
             s = proto.spec(n)
@@ -371,6 +388,9 @@ class Receiver:
         if e2e_p2_crc(memoryview(data)[1:], spec.data_ids[ctr]) != data[0]:
             st.bad_crc += 1
             return None
+        if self._secured and fid in self._secured \
+                and self._secured[fid].verify(data[1:-4], data[-4], data[-3:]) != "ok":
+            return None                    # counted by reason in the SecOC's stats
         now = time.monotonic()
         last = self._last.get(fid)
         if last is not None and now - self._last_t[fid] <= self.resync_s:

@@ -296,7 +296,7 @@ def _board_messages_from_dbc():
         rx = {r for s in m.signals for r in s.receivers}
         if "BOARD" in m.senders:
             up.append(m)
-        elif "BOARD" in rx:
+        elif "BOARD" in rx and m.name != "HOST_HEARTBEAT_SEC":   # terminated by the bridge (SecOC)
             down.append(m)
     return db, down, up
 

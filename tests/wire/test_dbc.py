@@ -27,6 +27,8 @@ HAND_WRITTEN = {
     "BOARD_STATUS": {0: "<BBBBHH", 1: "<BBHHH", 2: "<BBHHH", 3: "<BBHHH"},
     "HOST_HEARTBEAT": {None: "<BBH"}, "BOARD_HEARTBEAT": {None: "<BBH"}, "PLANT_HEARTBEAT": {None: "<BBH"},
 }
+#: added with SecOC (issue 13): the secured heartbeat and the SECOC counter pages, sent only with a key
+ADDED_FOR_SECOC = {"HOST_HEARTBEAT_SEC": {None: "<BBHBHB"}, "PLANT_DIAG": {3: "<BBHHH"}, "BOARD_STATUS": {4: "<BBHHH"}}
 
 
 def _proto_from(text: str) -> Protocol:
@@ -35,7 +37,10 @@ def _proto_from(text: str) -> Protocol:
 
 def test_layouts_are_derived_from_the_dbc_and_equal_the_former_hand_written_ones():
     got = {n: {p: s.format for p, (s, _f) in spec.pages.items()} for n, spec in PROTO.specs.items()}
-    assert got == HAND_WRITTEN
+    want = {n: dict(pages) for n, pages in HAND_WRITTEN.items()}
+    for n, pages in ADDED_FOR_SECOC.items():
+        want.setdefault(n, {}).update(pages)
+    assert got == want
     assert PROTO.fields("BOARD_COMMAND") == ("CMD_W1", "CMD_W2", "CMD_Flags")
     assert PROTO.fields("PLANT_STATUS", 2) == ("PS_TauG1", "PS_TauG2", "PS_Faults")
 

@@ -181,7 +181,8 @@ def test_bus_load_default_cycle_under_half():
     # recompute by hand from the DBC cycle times
     by_hand = 0.0
     for m in DB.messages:
-        by_hand += P.frame_bits(m.length) / (m.cycle_time * 1e-3)
+        if m.name != "HOST_HEARTBEAT_SEC":          # sent instead of HOST_HEARTBEAT only with a SecOC key
+            by_hand += P.frame_bits(m.length) / (m.cycle_time * 1e-3)
     assert bl.bits_per_s_worst == pytest.approx(by_hand)
     assert bl.load_worst < 0.5
     assert "total" in bl.format()
