@@ -89,6 +89,7 @@ class Bridge:
         self.journal: list[tuple[int | None, int]] | None = [] if journal else None
         self._n_fb = 0                                   # FEEDBACK frames forwarded so far
         self._fb_of_frame: dict[int, int] = {}           # unwrapped link seq -> n of the FEEDBACK sent under it
+        self._journal_lock = threading.Lock()            # _fb_of_frame is shared by the two relay threads
         self._sent_abs = -1                              # unwrapped seq of the last frame sent down
         self._ack_abs: int | None = None                 # unwrapped ack of the last COMMAND
         # SecOC (a key): run control only from an authenticated HOST_HEARTBEAT_SEC (hil.serial.run_control)
@@ -180,7 +181,8 @@ class Bridge:
         return self._sent_abs
 
     def _journal_fb(self, seq: int) -> None:
-        self._fb_of_frame[self._journal_sent(seq)] = self._n_fb
+        with self._journal_lock:           # the CAN -> UART thread writes, the UART -> CAN thread reads
+            self._fb_of_frame[self._journal_sent(seq)] = self._n_fb
         self._n_fb += 1
 
     def _journal_other(self, seq: int) -> None:
@@ -195,9 +197,10 @@ class Bridge:
         last = self._ack_abs
         a = ack if last is None else last + ((ack - last) & 0xFF)
         self._ack_abs = a
-        for old in [f for f in self._fb_of_frame if f < a]:     # answered or passed: never named again
-            del self._fb_of_frame[old]
-        return self._fb_of_frame.get(a)
+        with self._journal_lock:
+            for old in [f for f in self._fb_of_frame if f < a]:     # answered or passed: never named again
+                del self._fb_of_frame[old]
+            return self._fb_of_frame.get(a)
 
     def _check_silence(self, now: float) -> None:
         st = self.stats

@@ -82,3 +82,61 @@ def test_attribution_replaces_aliased_cycles_and_refuses_a_journal_that_does_not
     cmd, info = attribute_commands(rec, [(0, 0)])
     assert cmd is None and "fewer" in info["reason"]
     assert attribute_commands(rec, None)[0] is None
+
+
+def _race(br, n: int = 60_000) -> list:
+    """The two relay threads' journal calls at once: feedback sent (CAN -> UART) while acks arrive
+    (UART -> CAN) 100 frames behind; the errors either thread raised."""
+    import sys
+    import threading
+    errors, done = [], threading.Event()
+
+    def down():
+        try:
+            for i in range(n):
+                br._journal_fb(i & 0xFF)
+        except Exception as e:        # noqa: BLE001 - the race shows up as any exception
+            errors.append(e)
+        finally:
+            done.set()
+
+    def up():
+        try:
+            i = 0
+            while not done.is_set():
+                br._journal_ack(max(0, br._n_fb - 100) & 0xFF)
+                i += 1
+        except Exception as e:        # noqa: BLE001
+            errors.append(e)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        ts = [threading.Thread(target=f) for f in (down, up)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join(60)
+    finally:
+        sys.setswitchinterval(old)
+    return errors
+
+
+def test_the_journal_is_safe_between_the_two_relay_threads():
+    """Realtime PIL runs lost the UART -> CAN thread to 'dictionary changed size during iteration' in
+    3 of 5 runs: the ack pruned the journal while the other thread added to it.  The control run
+    without the lock shows the test can catch it."""
+    import contextlib
+    br, bus, host = _bridge()
+    try:
+        assert _race(br) == []
+    finally:
+        host.shutdown()
+        bus.shutdown()
+    br, bus, host = _bridge()
+    try:
+        br._journal_lock = contextlib.nullcontext()
+        errors = _race(br)
+        assert any(isinstance(e, RuntimeError) and "changed size" in str(e) for e in errors), errors
+    finally:
+        host.shutdown()
+        bus.shutdown()
