@@ -43,6 +43,9 @@ def assert_one_line_refusal(rc, err, needle):
     (["plant", "--cmd-timeout", "1e300"], "--cmd-timeout"),           # was OverflowError (time_t) in the plant
     (["board", "--idle-timeout", "1e300"], "--idle-timeout"),
     (["bridge", "--reconnect-ms", "1e300"], "--reconnect-ms"),
+    (["bridge", "--serial", "loop://", "--baud", "0"], "--baud"),     # was silently the budget's rate
+    (["plant", "--secoc-key", "/nonexistent/bench.key"], "/nonexistent/bench.key"),
+    (["run", "--secoc-key", "/etc/passwd"], "/etc/passwd"),           # not 32 hex digits
     (["board", "--rt-priority", "0"], "--rt-priority"),
     (["run", "--lead", "0"], "--lead"),
     (["run", "--max-miss-rate", "inf"], "--max-miss-rate"),

@@ -51,12 +51,17 @@ def run_attached(bus, params: Params, out_dir: str | Path = ".", *, clock: str =
                  n_cycles: int | None = None, lead: int = 4, record: bool = True, report: bool = True,
                  stop_event: threading.Event | None = None, plant_stats_path: str | Path | None = None,
                  max_miss_rate: float = 1e-3, start_timeout: float = 20.0, progress=None,
-                 log_files=None) -> BenchResult:
-    """Drive nodes already on ``bus`` (any python-can bus; a real board too)."""
+                 log_files=None, secoc_key=None) -> BenchResult:
+    """Drive nodes already on ``bus`` (any python-can bus; a real board too).  ``secoc_key``: a
+    :class:`hil.wire.secoc.KeyFile`, the host then sends authenticated run control."""
     topo = Attached(bus, plant_stats_path=plant_stats_path, start_timeout=start_timeout)
     return run_bench(params, topo, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record,
                      report=report, stop_event=stop_event, max_miss_rate=max_miss_rate, progress=progress,
-                     log_files=log_files)
+                     log_files=log_files, host_kw=_secoc_host_kw(secoc_key))
+
+
+def _secoc_host_kw(secoc_key) -> dict | None:
+    return {"secoc": secoc_key.secoc()} if secoc_key is not None else None
 
 
 def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep",
@@ -64,14 +69,16 @@ def run_subprocesses(params: Params, out_dir: str | Path = ".", *, clock: str = 
                      stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                      status_every: int | None = None, hub_url: str | None = None,
                      rt_priority: int | None = None, transport: str = "udp", progress=None,
-                     log_files=None) -> BenchResult:
+                     log_files=None, secoc_key=None) -> BenchResult:
     """Plant and board as separate processes, on a loopback transport (127.0.0.1 only).
 
     ``transport="udp"``: the hub-less ``udp_loopback`` bus (fastest); ``"hub"``: the
     python-can-remote hub (started here unless ``hub_url`` is given).  Node logs go to
     ``out_dir/plant.log`` and ``out_dir/board.log``; the children die with this process.
+    ``secoc_key``: a :class:`hil.wire.secoc.KeyFile`; its path goes to the children (``--secoc-key``).
     """
-    topo = Processes(transport, hub_url=hub_url, rt_priority=rt_priority, status_every=status_every)
+    topo = Processes(transport, hub_url=hub_url, rt_priority=rt_priority, status_every=status_every,
+                     secoc_key_file=secoc_key.path if secoc_key is not None else None)
     return run_bench(params, topo, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record,
                      report=report, stop_event=stop_event, max_miss_rate=max_miss_rate, progress=progress,
-                     log_files=log_files)
+                     log_files=log_files, host_kw=_secoc_host_kw(secoc_key))

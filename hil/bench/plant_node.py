@@ -137,6 +137,8 @@ class PlantNode(Node):
         self._lim = {n: self.proto.raw_limits(n) for n in self._inv}      # the DBC's raw range of each field
         from hil.sim.loop import effective_plant
         self.plant = Plant(effective_plant(params), self.Ts, params.sim.substeps)
+        self.plant.step(0.0, 0.0)        # warm up: the first step loads the compiled kernels (~0.5 s),
+        self.plant.reset()               # here, not in cycle 0 of the first run (each run resets the plant)
         self.word_lsb = params.speed_word_lsb
         self.bits = params.interface.load_encoder_bits
         self.motor_counts = params.interface.motor_encoder_counts

@@ -253,10 +253,11 @@ class Processes(Topology):
     start_timeout = 60.0
 
     def __init__(self, transport: str = "udp", *, hub_url: str | None = None, rt_priority: int | None = None,
-                 status_every: int | None = None):
+                 status_every: int | None = None, secoc_key_file: str | Path | None = None):
         if transport not in TRANSPORTS:
             raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
         self.transport, self.hub_url, self.rt_priority, self.status_every = transport, hub_url, rt_priority, status_every
+        self.secoc_key_file = secoc_key_file      # both children: --secoc-key (the host needs host_kw secoc)
 
     def _meeting_point(self, s: Started, out_dir: Path) -> tuple[str, str]:
         from hil.wire.transport import new_udp_channel, start_hub
@@ -276,6 +277,9 @@ class Processes(Topology):
         if self.rt_priority is not None:
             extra_p += ["--rt-priority", str(self.rt_priority)]
             extra_b += ["--rt-priority", str(self.rt_priority)]
+        if self.secoc_key_file is not None:
+            extra_p += ["--secoc-key", str(self.secoc_key_file)]
+            extra_b += ["--secoc-key", str(self.secoc_key_file)]
         return {"plant": extra_p, "board": extra_b}
 
     def start(self, s: Started, params: Params, clock: str, out_dir: Path) -> None:

@@ -42,6 +42,8 @@ def add_parser(sub) -> None:
     p.add_argument("--log", type=out_file, metavar="FILE", help="also write the log to FILE")
     p.add_argument("--budget", action="store_true", help="print the UART budget of the cycle and exit")
     add_bus_arguments(p)
+    from hil.wire.secoc import add_secoc_argument
+    add_secoc_argument(p)
     p.set_defaults(func=run)
 
 
@@ -74,7 +76,8 @@ def run(args) -> int:
     except BaseException:
         link.shutdown()
         raise
-    bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3)
+    from hil.wire.secoc import secoc_of
+    bridge = Bridge(can_bus, link, silence_s=args.silence_ms / 1e3, secoc=secoc_of(args))
     report, text = _relay_until_stopped(args, bridge, link, can_bus)
     log.info("final statistics\n%s", text)
     print(text, flush=True)
@@ -87,7 +90,7 @@ def _checked_baud(args, budget) -> int:
     """The UART rate [bit/s]: ``--baud`` or the budget's; refuses bad options, warns below the budget."""
     if not args.serial:
         raise ValueError("--serial URL is required (the board's port)")
-    baud = args.baud or budget.baud
+    baud = args.baud if args.baud is not None else budget.baud       # --baud 0 is refused, not the default
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
     if baud < budget.required:

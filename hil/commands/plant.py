@@ -8,6 +8,7 @@ from hil.wire import protocol as P
 from hil.argtypes import milliseconds, out_file, positive_int, priority, seconds
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
+from hil.wire.secoc import add_secoc_argument, secoc_of
 from hil.wire.transport import add_bus_arguments, bus_from_args, describe_bus
 
 __all__ = ["add_parser", "run"]
@@ -38,6 +39,7 @@ def add_parser(sub) -> None:
     p.add_argument("--idle-timeout", type=seconds, metavar="S", help="exit after S seconds without a run")
     p.add_argument("--rt-priority", type=priority, metavar="P",
                    help="run the node SCHED_FIFO at priority P (1..99; needs CAP_SYS_NICE)")
+    add_secoc_argument(p)
     p.add_argument("--stats", type=out_file, metavar="JSON", help="write counters and timing of the last run to this file")
     p.set_defaults(func=run)
 
@@ -46,7 +48,7 @@ def run(args) -> int:
     from hil.bench.plant_node import PlantNode
     params = Params.load(args.params) if args.params else Params()
     print(P.bus_load(Ts=params.controller.Ts,
-                     status_every=args.status_every).format(), flush=True)
+                     status_every=args.status_every, secured=args.secoc_key is not None).format(), flush=True)
     with graceful_signals() as stop:
         bus = bus_from_args(args)
         try:
@@ -55,9 +57,10 @@ def run(args) -> int:
                              cmd_deadline=None if args.cmd_deadline_ms is None else args.cmd_deadline_ms * 1e-3,
                              autostart=args.autostart, max_cycles=args.cycles, runs=args.runs,
                              stop_event=stop, idle_timeout=args.idle_timeout,
-                             rt_priority=args.rt_priority)
+                             rt_priority=args.rt_priority, secoc=secoc_of(args))
             print(f"plant: {args.clock} on {describe_bus(bus)}, Ts {params.controller.Ts * 1e3:g} ms; "
-                  + ("autostart" if args.autostart else "waiting for the host (RUN)"), flush=True)
+                  + ("autostart" if args.autostart else "waiting for the host (RUN)")
+                  + ("; run control authenticated (SecOC)" if args.secoc_key else ""), flush=True)
             node.serve()
         finally:
             bus.shutdown()

@@ -8,6 +8,7 @@ import sys
 from hil.argtypes import finite_float, fraction, int_range, out_dir, positive_float, positive_int, priority, seconds
 from hil.params import Params
 from hil.wire.recorder import graceful_signals
+from hil.wire.secoc import add_secoc_argument
 from hil.wire.transport import add_bus_arguments, bus_from_args
 
 __all__ = ["add_scenario_arguments", "scenario_params", "add_parser", "progress_bar", "report_and_exit", "log_files",
@@ -71,6 +72,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default="hil-run", type=out_dir, metavar="DIR", help="output folder (default: ./hil-run)")
     p.add_argument("--start-timeout", type=seconds, default=20.0, metavar="S",
                    help="--attach: wait S seconds for the plant and board heartbeats (default 20)")
+    add_secoc_argument(p)
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -126,7 +128,8 @@ def run(args) -> int:
                     res = harness.run_attached(bus, params, args.out, clock=args.clock, n_cycles=args.cycles,
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
                                                max_miss_rate=args.max_miss_rate, log_files=logs,
-                                               start_timeout=args.start_timeout, progress=progress)
+                                               start_timeout=args.start_timeout, progress=progress,
+                                               secoc_key=args.secoc_key)
                 finally:
                     bus.shutdown()
             else:
@@ -134,7 +137,7 @@ def run(args) -> int:
                                                lead=args.lead, record=not args.no_record, stop_event=stop,
                                                max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
                                                transport=args.transport, progress=progress,
-                                               log_files=logs)
+                                               log_files=logs, secoc_key=args.secoc_key)
         except harness.BenchError as e:
             print(f"backlash-hil run: {e}", file=sys.stderr)
             return 2

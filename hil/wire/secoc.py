@@ -17,8 +17,10 @@ increasing per sender (two frames in one millisecond get consecutive values).  A
 rebuilds the full value from its own clock: the value nearest to its ``now`` whose low byte
 is the one received.  It accepts a frame when the authenticator matches that value, the value
 lies within ``window_ms`` of its clock, and it is greater than the last value it accepted.
-So a replay within the window is refused as *not fresh*, and an older replay or a forgery as
-*failed authentication* (its rebuilt value is not the one the MAC was made with).  The sender
+So a replay within the window is refused as *not fresh*, and a forgery as *failed
+authentication*.  An authentic frame older than the 8 wire bits reach (delayed, or replayed
+up to about 2 s later) is still named *not fresh*: after a failed check the MAC is tried
+against the :data:`LOOK_BACK` earlier values with the same low byte, only to name the cause.  The sender
 and the receivers need clocks that agree to well within ``window_ms`` (one machine, or PTP/NTP
 on a bench of several).
 
@@ -34,7 +36,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
 __all__ = ["KEY_BYTES", "MAC_BYTES", "DEFAULT_WINDOW_MS", "SecOC", "SecocStats", "load_key",
-           "cmac_aes128", "for_run_control", "key_file", "add_secoc_argument"]
+           "cmac_aes128", "for_run_control", "KeyFile", "key_file", "add_secoc_argument", "secoc_of"]
 
 #: AES-128 key length [bytes]
 KEY_BYTES = 16
@@ -42,6 +44,9 @@ KEY_BYTES = 16
 MAC_BYTES = 3
 #: freshness acceptance window [ms]: |rebuilt FV - receiver clock| must not exceed it
 DEFAULT_WINDOW_MS = 100
+#: earlier 256-ms epochs a failed frame is also tried against, to tell an old authentic frame
+#: (not fresh) from a forgery (auth failed); costs at most this many more CMACs per refused frame
+LOOK_BACK = 8
 
 
 def cmac_aes128(key: bytes, data: bytes) -> bytes:
@@ -123,6 +128,12 @@ class SecOC:
         fv = self.next_freshness()
         return fv & 0xFF, self.mac(authentic, fv)
 
+    def _was_authentic(self, authentic: bytes, fv: int, mac: bytes) -> bool:
+        """Whether the MAC fits one of the :data:`LOOK_BACK` earlier values with the same low byte (a frame
+        delayed, e.g. queued before the receiver listened, or replayed, up to ~2 s old): only so the
+        counters name the cause; such a frame is refused all the same."""
+        return any(self.mac(authentic, fv - 256 * k) == mac for k in range(1, LOOK_BACK + 1))
+
     def rebuild(self, fv8: int) -> int:
         """The full freshness value nearest to the receiver's clock whose low byte is ``fv8``."""
         now = self._now_ms()
@@ -132,7 +143,11 @@ class SecOC:
         """Check one received frame: ``"ok"``, ``"auth_failed"`` or ``"not_fresh"`` (counted in :attr:`stats`)."""
         fv = self.rebuild(fv8)
         st = self.stats
-        if self.mac(authentic, fv) != bytes(mac):
+        mac = bytes(mac)
+        if self.mac(authentic, fv) != mac:
+            if self._was_authentic(authentic, fv, mac):
+                st.not_fresh += 1          # authentic but older than the 8 wire bits reach: delayed or replayed
+                return "not_fresh"
             st.auth_failed += 1
             return "auth_failed"
         if fv <= self._last_accepted or abs(fv - self._now_ms()) > self.window_ms:
@@ -153,18 +168,35 @@ def for_run_control(key: bytes, proto=None, **kw) -> SecOC:
     return SecOC(key, proto.spec("HOST_HEARTBEAT_SEC").frame_id, **kw)
 
 
-def key_file(value: str) -> bytes:
+@dataclass(frozen=True)
+class KeyFile:
+    """A key read from ``path`` (the path is kept to hand to child processes: never the key on a command line)."""
+    path: str
+    key: bytes
+
+    def secoc(self, **kw) -> SecOC:
+        """A new :func:`for_run_control` under this key."""
+        return for_run_control(self.key, **kw)
+
+
+def key_file(value: str) -> KeyFile:
     """argparse type of ``--secoc-key FILE``: the key, or a one-line error naming the file."""
     import argparse
     try:
-        return load_key(value)
+        return KeyFile(str(Path(value).resolve()), load_key(value))
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def add_secoc_argument(parser) -> None:
-    """``--secoc-key FILE`` on a command's parser (``args.secoc_key``: the key bytes or None)."""
+    """``--secoc-key FILE`` on a command's parser (``args.secoc_key``: a :class:`KeyFile` or None)."""
     parser.add_argument("--secoc-key", type=key_file, metavar="FILE", default=None,
                         help="authenticate run control (RUN/STOP) with AUTOSAR SecOC profile 1 style "
                              "CMAC-AES-128 and this key (32 hex digits); every node of the bench needs the "
                              "same key (docs/can-protocol.md)")
+
+
+def secoc_of(args) -> SecOC | None:
+    """The node's :class:`SecOC` from ``args.secoc_key`` (None without ``--secoc-key``)."""
+    kf = getattr(args, "secoc_key", None)
+    return kf.secoc() if kf is not None else None

@@ -141,3 +141,35 @@ def test_a_serial_board_behind_a_bridge_with_the_key_refuses_them_too(tmp_path):
     assert gate["auth_failed"] >= attacker.sent["forged"] // 2, (gate, attacker.sent)
     assert gate["e2e_dropped"] == 0
     assert res.results["nodes"]["board"]["stale"] == res.results["nodes"]["board"]["skipped"] == 0
+
+
+def _cli(*args, timeout=180):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_run_with_a_key_file_secures_the_processes_and_reports_it(tmp_path):
+    """``run --secoc-key FILE``: the host and both node processes (the path handed on, not the key)."""
+    import json
+    key = tmp_path / "bench.key"
+    key.write_text(KEY.hex() + "\n")
+    r = _cli("run", "--cycles", "400", "--no-record", "--out", str(tmp_path / "out"), "--secoc-key", str(key))
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    check = next(c for c in rep["checks"] if c["name"] == "run control authenticated (SecOC)")
+    assert check["detail"] == "every node under SecOC, none refused"
+    assert "run control authenticated (SecOC)" in (tmp_path / "out" / "plant.log").read_text()
+    for node in ("plant", "board"):
+        assert rep["nodes"][node]["secoc_auth_failed"] == 0
+
+
+def test_a_bad_key_file_is_refused_in_one_line(tmp_path):
+    bad = tmp_path / "bad.key"
+    bad.write_text("00" * 8)
+    for cmd in (["run", "--cycles", "10"], ["plant"], ["board"], ["bridge", "--serial", "loop://"]):
+        r = _cli(*cmd, "--secoc-key", str(bad), timeout=60)
+        assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+        last = r.stderr.strip().splitlines()[-1]
+        assert str(bad) in last and "8 bytes, want 16" in last, (cmd, r.stderr)
+        assert "Traceback" not in r.stderr

@@ -50,8 +50,10 @@ def test_a_fresh_authentic_frame_is_accepted_and_its_replay_is_not():
     assert rx.verify(b"\x20\x05\x00", fv8, mac) == "ok"
     assert rx.verify(b"\x20\x05\x00", fv8, mac) == "not_fresh"          # replayed within the window
     clk.t += 0.5
-    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "auth_failed"        # replayed later: rebuilt FV differs
-    assert rx.stats.as_dict() == {"accepted": 1, "auth_failed": 1, "not_fresh": 1, "unauthenticated": 0}
+    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "not_fresh"          # 0.5 s later: found in the look-back
+    clk.t += 3.0
+    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "auth_failed"        # beyond it: like a forgery
+    assert rx.stats.as_dict() == {"accepted": 1, "auth_failed": 1, "not_fresh": 2, "unauthenticated": 0}
 
 
 def test_forgeries_fail_authentication():
