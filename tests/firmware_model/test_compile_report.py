@@ -20,6 +20,7 @@ from hil.params import Params
 
 P = Params()
 INT32_MAX = 2 ** 31 - 1
+Q15_ONE = 2 ** 15
 BIASED = ("bias", "fade", "envfade", "crossfade")
 
 #: (compensator, design changes, encoder bits, speed_word_fullscale, speed_word_max)
@@ -28,7 +29,9 @@ CASES = [("cross", {}, 24, 32768, 32767),
          ("fade", {"T1": 0.0}, 30, 16384, 30000),
          ("envfade", {"T_f": 0.0, "Ti": 0.5}, 8, 32768, 32767),
          ("crossfade", {"r_f": 0.0, "T2": 0.05}, 20, 1000, 999),
-         ("none", {"Kv": 20.0, "delta_deg": 0.0}, 16, 32768, 32767)]
+         ("none", {"Kv": 20.0, "delta_deg": 0.0}, 16, 32768, 32767),
+         # x_max = 2^21 - 32 counts: the integrator's head room x_max 2^SX + ki_q half < 2^62 binds at SX = 41
+         ("cross", {"Kv": 0.25}, 24, 32768, 32767)]
 
 
 def _compile(comp, changes, bits, fullscale, word_max):
@@ -38,7 +41,7 @@ def _compile(comp, changes, bits, fullscale, word_max):
     return d, k, rep
 
 
-@pytest.fixture(params=CASES, ids=[f"{c[0]}-{c[2]}bit" for c in CASES])
+@pytest.fixture(params=CASES, ids=[f"{c[0]}-{c[2]}bit-{i}" for i, c in enumerate(CASES)])
 def case(request):
     comp, changes, bits, fullscale, word_max = request.param
     d, k, rep = _compile(comp, changes, bits, fullscale, word_max)
@@ -146,6 +149,8 @@ def test_every_shift_is_the_largest_that_fits(case):
         return q * k.vf_q / 2 ** s < INT32_MAX
 
     _largest_shift(d.Ts / d.Ti, k.ki_q, k.ki_shift, 62, pi_room)
+    if d.Kv == 0.25:                                 # the head-room case: q31 alone would allow SX = 42
+        assert k.ki_shift == 40 and round(d.Ts / d.Ti * 2 ** 41) <= INT32_MAX
     for q, s, T in ((k.a1_q, k.a1_shift, d.T1), (k.a2_q, k.a2_shift, d.T2), (k.af_q, k.af_shift, d.T_f),
                     (k.ae_q, k.ae_shift, d.T_E)):
         _largest_shift(_lag(T, d.Ts), q, s, 62, lag_room)
@@ -242,16 +247,39 @@ def test_fade_width_limit_2_31_minus_1_is_inclusive():
             compile_board(_forged(v_f_deg=_v_f_deg_for(vf_q, frac) if vf_q else 1e-12), N, W, B)
 
 
-@pytest.mark.parametrize("design, needle", [
-    (dict(T1=1e12), "lag coefficient a1 = 1-exp(-Ts/T1) = "),
-    (dict(T2=1e12), "lag coefficient a2 = 1-exp(-Ts/T2) = "),
-    (dict(T_E=1e12, compensator="crossfade"), "peak-envelope decay a_E = 1-exp(-Ts/T_E) = "),
-    (dict(T_f=1e12, compensator="envfade"), "envelope lag coefficient a_f = 1-exp(-Ts/T_f) = "),
+LAG_FMT = "q31 / 2^SL, accumulator q63 A * 2^SL"
+
+
+@pytest.mark.parametrize("design, name, fmt", [
+    (dict(Ti=1e12), "Ts/Ti", "q31 / 2^SX, accumulator q63 counts * 2^SX"),
+    (dict(T1=1e12), "lag coefficient a1 = 1-exp(-Ts/T1)", LAG_FMT),
+    (dict(T2=1e12), "lag coefficient a2 = 1-exp(-Ts/T2)", LAG_FMT),
+    (dict(T_E=1e12, compensator="crossfade"), "peak-envelope decay a_E = 1-exp(-Ts/T_E)", LAG_FMT),
+    (dict(T_f=1e12, compensator="envfade"), "envelope lag coefficient a_f = 1-exp(-Ts/T_f)", LAG_FMT),
 ])
-def test_coefficient_refusal_names_the_coefficient_and_its_format(design, needle):
+def test_coefficient_refusal_names_the_coefficient_and_its_format(design, name, fmt):
     with pytest.raises(ValueError) as e:
         compile_board(dataclasses.replace(P.controller, **design), N, W, B)
     msg = str(e.value)
-    assert msg.startswith("compile_board: " + needle), msg
-    assert "does not fit its format (q31 / 2^SL, accumulator q63 A * 2^SL): it needs at least 11 significant " \
-           "bits in a q31 coefficient with a shift <= 62" in msg
+    assert msg.startswith(f"compile_board: {name} = "), msg
+    assert msg.endswith(f" does not fit its format ({fmt}): it needs at least 11 significant bits in a q31 "
+                        "coefficient with a shift <= 62"), msg
+
+
+def test_a_gain_beyond_q31_at_shift_1_is_refused_naming_it():
+    """g >= 2^30.5 words per A LSB: round(g 2) > 2^31 - 1 at the smallest shift, no format holds it."""
+    bits, w_rated, Nr = 8, 1e-3, 1000.0
+    Kv = 2 ** 31.5 * (2 ** bits / (2 * math.pi) * 2 ** 16) * (w_rated / 2 ** 15) / Nr
+    with pytest.raises(ValueError) as e:
+        compile_board(ControllerDesign(Kv=Kv, compensator="none"), Nr, w_rated, bits)
+    msg = str(e.value)
+    assert msg.startswith("compile_board: output gain N*Kv [words per A LSB] = "), msg
+    assert " does not fit its format (q31 / 2^SG): " in msg, msg
+
+
+@pytest.mark.parametrize("fullscale, word_max", [(1, 1), (Q15_ONE, 1), (Q15_ONE, Q15_ONE - 1)])
+def test_speed_word_scaling_limits_are_inclusive(fullscale, word_max):
+    """1..2^15 LSB for the full scale, 1..2^15 - 1 for the clip (int16)."""
+    k, rep = compile_board(ControllerDesign(), N, W, B, speed_word_fullscale=fullscale, speed_word_max=word_max)
+    assert k.word_max == word_max
+    assert rep.lsb["word_rad_s"] == pytest.approx(W / fullscale, rel=1e-12)

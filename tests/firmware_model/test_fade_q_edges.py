@@ -7,6 +7,8 @@ from the model.  Written for the survivors of the mutation run (docs/fixed-point
 from __future__ import annotations
 
 import dataclasses
+import math
+from fractions import Fraction
 
 import pytest
 
@@ -103,3 +105,56 @@ def test_crossfade_lag_counts_each_saturated_difference(sign):
     for _ in range(3):
         board_step(st, k, -sign * (h - 1), 0)            # v of the opposite sign, |v| about half a turn
     assert st.counters()["e1"] == 3 and st.counters()["acc1"] == 0
+
+
+@pytest.mark.parametrize("comp", ["envfade", "crossfade"])
+@pytest.mark.parametrize("counter", ["acc1", "e1"])
+def test_fade_family_lag_counts_each_forced_saturation_once(comp, counter):
+    """The envelope lag (envfade) and the cross lag (crossfade) live in lag1: each step whose accumulator
+    (acc1: acc at the q63 rail, y = 0, |v| > 0 pushes it beyond) or difference (e1: y at -2^31, v >= 0 so
+    v - y > 2^31 - 1) saturates is counted once.  The state is forced again before every step."""
+    k = _coeffs(comp)
+    st = board_init(k)
+    for step in range(1, 3):
+        if counter == "acc1":
+            st.lag1.acc, st.lag1.y = fx.INT64_MAX, 0
+        else:
+            st.lag1.acc, st.lag1.y = 0, fx.INT32_MIN
+        board_step(st, k, 1000, 0)                       # theta = 1000 counts: v > 0, |v| > 0
+        counts = st.counters()
+        assert counts[counter] == step, (step, counts)
+        assert counts["acc1" if counter == "e1" else "e1"] == 0
+
+
+@pytest.mark.parametrize("a, env, r, rs, vf, delta", [
+    (2, 6, 3, 2, 1, 1000),            # r env / 2^rs = 4.5: w = 5 (half up), not 4
+    (1, 7, 1, 1, 1, 999),             # 3.5 -> 4
+    (3, 25, 1, 1, 2, 4096),           # 12.5 -> 13
+    (5, 9, 1, 1, 6, 777),             # 4.5 -> 5 < vf: w = vf = 6
+])
+def test_crossfade_width_is_rnd_half_up_of_r_env(a, env, r, rs, vf, delta):
+    """w = max(vf, rnd(r env >> rs)) (round half up), then for 15-bit w: u = floor((w - min(a, w)) 2^16 / w),
+    b = rnd(delta u >> 16).  Computed here with exact fractions."""
+    w = max(vf, math.floor(Fraction(r * env, 2 ** rs) + Fraction(1, 2)))
+    u = math.floor(Fraction((w - min(a, w)) * 2 ** 16, w))
+    b = math.floor(Fraction(delta * u, 2 ** 16) + Fraction(1, 2))
+    assert crossfade_bias_q31(a, env, vf, r, rs, delta) == b
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_envfade_channel_saturation_is_counted_each_step(sign):
+    """envfade with a slow envelope (T_f = 1000 s, its bound) and v one LSB inside a rail: the envelope is still far
+    below v_f, so b is about delta and v +- b leaves q31; th1 (sign +) or th2 (sign -) saturates once per
+    step.  v is put there through the integrator (forced x_acc, the coefficient block's SX lowered as in
+    the test above), forced again before every step (the clamp pulls it back to x_max)."""
+    k0 = compile_params(Params().replace(controller={"compensator": "envfade", "T_f": 1000.0}))[0]
+    k = dataclasses.replace(k0, ki_shift=k0.frac + 20)
+    st = board_init(k)
+    x = Q31_MAX - 1 if sign > 0 else fx.INT32_MIN + 1
+    for step in range(1, 4):
+        st.x_acc = x << k.x_to_a
+        board_step(st, k, 0, 0)
+        assert st.v == x and st.lag1.y < k.vf_q
+        th, other = ("th1", "th2") if sign > 0 else ("th2", "th1")
+        assert st.counters()[th] == step and st.counters()[other] == 0
+        assert getattr(st, th) == (Q31_MAX if sign > 0 else fx.INT32_MIN)
