@@ -250,20 +250,28 @@ def test_fade_width_limit_2_31_minus_1_is_inclusive():
 LAG_FMT = "q31 / 2^SL, accumulator q63 A * 2^SL"
 
 
-@pytest.mark.parametrize("design, name, fmt", [
-    (dict(Ti=1e12), "Ts/Ti", "q31 / 2^SX, accumulator q63 counts * 2^SX"),
-    (dict(T1=1e12), "lag coefficient a1 = 1-exp(-Ts/T1)", LAG_FMT),
-    (dict(T2=1e12), "lag coefficient a2 = 1-exp(-Ts/T2)", LAG_FMT),
-    (dict(T_E=1e12, compensator="crossfade"), "peak-envelope decay a_E = 1-exp(-Ts/T_E)", LAG_FMT),
-    (dict(T_f=1e12, compensator="envfade"), "envelope lag coefficient a_f = 1-exp(-Ts/T_f)", LAG_FMT),
+@pytest.mark.parametrize("design, name, fmt, max_shift", [
+    (dict(Ti=1e12), "Ts/Ti", "q31 / 2^SX, accumulator q63 counts * 2^SX", 62),
+    (dict(T1=1e12), "lag coefficient a1 = 1-exp(-Ts/T1)", LAG_FMT, 62),
+    (dict(T2=1e12), "lag coefficient a2 = 1-exp(-Ts/T2)", LAG_FMT, 62),
+    (dict(T_E=1e12, compensator="crossfade"), "peak-envelope decay a_E = 1-exp(-Ts/T_E)", LAG_FMT, 62),
+    (dict(T_f=1e12, compensator="envfade"), "envelope lag coefficient a_f = 1-exp(-Ts/T_f)", LAG_FMT, 62),
+    (dict(r_f=1e-7, compensator="crossfade"), "crossfade width share r_f", "q31 / 2^SR, product q63", 30),
 ])
-def test_coefficient_refusal_names_the_coefficient_and_its_format(design, name, fmt):
+def test_coefficient_refusal_names_the_coefficient_and_its_format(design, name, fmt, max_shift):
     with pytest.raises(ValueError) as e:
         compile_board(dataclasses.replace(P.controller, **design), N, W, B)
     msg = str(e.value)
     assert msg.startswith(f"compile_board: {name} = "), msg
     assert msg.endswith(f" does not fit its format ({fmt}): it needs at least 11 significant bits in a q31 "
-                        "coefficient with a shift <= 62"), msg
+                        f"coefficient with a shift <= {max_shift}"), msg
+
+
+def test_a_bias_beyond_q31_is_refused_naming_it():
+    """cross does not add delta to the largest signal (F = 7 stays), so delta = 360 deg = 2^31 in A is refused."""
+    with pytest.raises(ValueError) as e:
+        compile_board(dataclasses.replace(P.controller, compensator="cross", delta_deg=360.0), N, W, B)
+    assert str(e.value) == "compile_board: controller.delta_deg = 360.0 does not fit q31 in format A = counts * 2^7"
 
 
 def test_a_gain_beyond_q31_at_shift_1_is_refused_naming_it():
@@ -283,3 +291,15 @@ def test_speed_word_scaling_limits_are_inclusive(fullscale, word_max):
     k, rep = compile_board(ControllerDesign(), N, W, B, speed_word_fullscale=fullscale, speed_word_max=word_max)
     assert k.word_max == word_max
     assert rep.lsb["word_rad_s"] == pytest.approx(W / fullscale, rel=1e-12)
+
+
+def test_a_fade_slope_beyond_q31_at_shift_1_is_refused_naming_it():
+    """k_f = delta_q / vf_q >= 2^30.5 (v_f of one A LSB, delta 300 deg): round(k_f 2) > 2^31 - 1, no format holds it."""
+    frac = compile_board(ControllerDesign(), N, W, B)[0].frac
+    d = dataclasses.replace(P.controller, compensator="cross", delta_deg=300.0, v_f_deg=_v_f_deg_for(1, frac))
+    with pytest.raises(ValueError) as e:
+        compile_board(d, N, W, B)
+    msg = str(e.value)
+    assert msg.startswith("compile_board: fade slope k_f = delta / v_f = "), msg
+    assert msg.endswith(" does not fit its format (q31 / 2^SF, product q63): it needs at least 11 significant bits "
+                        "in a q31 coefficient with a shift <= 62"), msg
