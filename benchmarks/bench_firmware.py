@@ -22,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+from goals import print_goals
 
 from firmware_model import board_q as q
 from firmware_model import c_board as cb
@@ -138,10 +139,7 @@ def main() -> int:
             goals.append((f"instructions/step worst ({comp}) <= 300", str(w), w <= 300))
         goals.append(("integer-only object, Thumb golden vectors bit-exact", "",
                       not m["violations"] and m["bit_exact"]))
-    print("4. goals")
-    for name, val, ok in goals:
-        print(f"   [{'PASS' if ok else 'FAIL'}] {name}: {val}")
-    return 0 if all(ok for *_x, ok in goals) else 1
+    return print_goals(goals, "4. goals")
 
 
 if __name__ == "__main__":

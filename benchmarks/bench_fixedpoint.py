@@ -24,6 +24,7 @@ import timeit
 from pathlib import Path
 
 import numpy as np
+from goals import print_goals
 
 from firmware_model.board_q import board_init, board_step
 from firmware_model.board_q_vec import batch_run
@@ -100,10 +101,7 @@ def main() -> int:
     print(f"   {dt:.1f} s, exit {r.returncode}: {r.stdout.strip().splitlines()[-1] if r.stdout else r.stderr}")
     goals.append(("backlash-hil equiv (default) passes in < 60 s", f"{dt:.1f} s, exit {r.returncode}",
                   r.returncode == 0 and dt < 60))
-    print("4. goals")
-    for name, val, ok in goals:
-        print(f"   {'PASS' if ok else 'FAIL'}  {name}: {val}")
-    return 0 if all(ok for *_, ok in goals) else 1
+    return print_goals(goals, "4. goals")
 
 
 if __name__ == "__main__":

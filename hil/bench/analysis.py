@@ -1,6 +1,6 @@
 """Analysis of one run: the shadows, the drive metrics, the bus timing, the counters and the verdict.
 
-:func:`analyze` turns a :class:`hil.bench.host.HostRecord` into results: the cycle-by-cycle check
+:func:`analyze` turns a :class:`hil.bench.record.HostRecord` into results: the cycle-by-cycle check
 of the board's commands against the integer model (exact) and the float reference
 (equivalence tolerance), both replayed by :func:`hil.equiv.replay.replay` on exactly the
 inputs the board received (the load counts of the feedback a command answers, the setpoint
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from hil.bench.host import HostRecord
+from hil.bench.record import HostRecord
 from hil.bench.timing import summary
 from hil.params import Params
 from hil.sim.loop import SIGNALS, Trace

@@ -17,7 +17,8 @@ import threading
 from pathlib import Path
 
 from hil.bench.analysis import RX_ERRORS, analyze, bus_timing, node_counters, shadow_check, status_trace
-from hil.bench.host import BenchError, Host, HostRecord
+from hil.bench.host import Host
+from hil.bench.record import BenchError, HostRecord
 from hil.bench.runner import (TRANSPORTS, Attached, BenchResult, Processes, Threads, node_command, read_stats,
                               run_bench)
 from hil.params import Params

@@ -15,64 +15,21 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
 from hil.bench.node import Node, gc_paused
+from hil.bench.record import BenchError, HostRecord, bus_stamp
 from hil.params import Params
 from hil.sim.loop import guidance_angles, guidance_counts, n_steps_for
 from hil.wire import protocol as P
 from hil.wire.recorder import Recorder
 
-__all__ = ["BenchError", "Host", "HostRecord"]
+__all__ = ["Host"]
 
 #: PS_Faults bit 6: the plant's amplifiers are off (its command watchdog)
 FAULT_AMP_OFF = P.FAULT_AMP_OFF
-
-
-def _stamp(msg) -> float:
-    """The frame's bus time stamp, or the receive time where the bus gave none usable (NaN, inf, huge)."""
-    t = msg.timestamp
-    if isinstance(t, (int, float)) and math.isfinite(t) and 0.0 <= t < 2.0 ** 32:
-        return t
-    return time.time()
-
-
-class BenchError(RuntimeError):
-    """The run could not be carried out (no nodes on the bus, the bus stalled, ...)."""
-
-
-@dataclass
-class HostRecord:
-    """What the host saw during one run.
-
-    Cycle indices k are unwrapped from the 4-bit tags and re-anchored on the 16-bit
-    ``PS_Cycle`` of ``PLANT_STATUS`` page 0 (see :meth:`Host._reanchor`).
-    """
-    n_cycles: int
-    setpoints: list                                  # phi_c counts streamed, index k
-    fb: dict = field(default_factory=dict)           # k -> (load counts, bus timestamp)
-    cmd: list = field(default_factory=list)          # (k, w1, w2, flags, bus timestamp)
-    status: list = field(default_factory=list)       # (k_snap, i1, i2, u1, u2, w_load, tau1, tau2, faults)
-    plant_diag: dict = field(default_factory=dict)   # page -> values (latest)
-    board_status: dict = field(default_factory=dict)
-    rx: dict = field(default_factory=dict)           # the host's own receive counters
-    frames: int = 0
-    t_start: float = math.nan
-    t_end: float = math.nan
-    aborted: str | None = None
-    sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
-    plant_state: int | None = None
-    board_state: int | None = None
-    # cycles whose streamed setpoint is not the guidance's: after a re-anchor, the setpoints streamed
-    # under the lost count (k -> counts the board received for cycle k)
-    sp_streamed: dict = field(default_factory=dict)
-    reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
-    reanchors_refused: list = field(default_factory=list)   # (host cycle, cycles claimed, PS_Cycle): no silence
-    # watchdog states the nodes reported in their own frames: FAULT heartbeats, PS_Faults amplifiers off
-    fault_reports: dict = field(default_factory=lambda: {"plant": 0, "board": 0})
 
 
 class Host(Node):
@@ -296,7 +253,7 @@ class Host(Node):
 
     def _on_feedback(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
         self._k_fb = k_fb = self._fb_cycle(nib)
-        ts = _stamp(msg)
+        ts = bus_stamp(msg)
         rec.fb[k_fb] = (vals[0], ts)
         since = self._since
         since.append(k_fb)
@@ -327,7 +284,7 @@ class Host(Node):
             k_tag = k_fb + 1 - ((k_fb + 1 - nib) & 0xF)
             if k_tag > last:
                 k = k_tag
-        rec.cmd.append((k, vals[0], vals[1], vals[2], _stamp(msg)))
+        rec.cmd.append((k, vals[0], vals[1], vals[2], bus_stamp(msg)))
         self._last_cmd_k = k
         return k >= self.n - 1 and k_fb >= self.n - 1
 

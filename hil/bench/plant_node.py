@@ -52,6 +52,7 @@ from virtual_plant import encoders
 from virtual_plant.plant import Plant
 
 from hil.bench.node import Node, gc_paused
+from hil.bench.plant_status import StatusQuantiser
 from hil.bench.timing import PlantTiming, summary
 from hil.wire import protocol as P
 from hil.params import Params, Watchdog
@@ -130,11 +131,6 @@ class PlantNode(Node):
         self._start_run = autostart
         self._diag_page = 0
         self._div_pm = self.proto.divider("PLANT_MOTOR")
-        # wire scaling of the status fields, read from the DBC
-        db = self.proto.db
-        ps = db.get_message_by_name("PLANT_STATUS")
-        self._inv = {s.name: 1.0 / s.scale for s in ps.signals if s.scale != 1}
-        self._lim = {n: self.proto.raw_limits(n) for n in self._inv}      # the DBC's raw range of each field
         from hil.sim.loop import effective_plant
         self.plant = Plant(effective_plant(params), self.Ts, params.sim.substeps)
         self.plant.step(0.0, 0.0)        # warm up: the first step loads the compiled kernels (~0.5 s),
@@ -142,8 +138,7 @@ class PlantNode(Node):
         self.word_lsb = params.speed_word_lsb
         self.bits = params.interface.load_encoder_bits
         self.motor_counts = params.interface.motor_encoder_counts
-        self.i_lim = 0.999 * self.plant.params.i_max
-        self.u_lim = 0.999 * self.plant.params.voltage_limit_V
+        self.status_q = StatusQuantiser(self.proto, self.plant.params)
 
     # ------------------------------------------------------------------ frames
     def count_tx_error(self) -> None:
@@ -369,48 +364,7 @@ class PlantNode(Node):
             pass
 
     def _status(self, page: int, snap) -> bytes:
-        s, k0, held = snap
-        inv, lim = self._inv, self._lim
-        clipped = False
-
-        def q(v: float, name: str) -> int:
-            nonlocal clipped
-            r = int(round(v * inv[name]))
-            lo, hi = lim[name]
-            if r > hi:
-                clipped = True
-                return hi
-            if r < lo:
-                clipped = True
-                return lo
-            return r
-        if page == 0:
-            vals = (q(s.i1, "PS_I1"), q(s.i2, "PS_I2"), k0 & 0xFFFF)
-        elif page == 1:
-            vals = (q(s.u1, "PS_U1"), q(s.u2, "PS_U2"), q(s.w_load, "PS_WLoad"))
-        else:
-            t1, t2 = q(s.tau_g1, "PS_TauG1"), q(s.tau_g2, "PS_TauG2")
-            f = 0
-            if abs(s.i1) >= self.i_lim:
-                f |= P.FAULT_ILIM1
-            if abs(s.i2) >= self.i_lim:
-                f |= P.FAULT_ILIM2
-            if abs(s.u1) >= self.u_lim:
-                f |= P.FAULT_ULIM1
-            if abs(s.u2) >= self.u_lim:
-                f |= P.FAULT_ULIM2
-            # any field of this snapshot clipped (pages 0 and 1 are re-quantised to know)
-            for v, n in ((s.i1, "PS_I1"), (s.i2, "PS_I2"), (s.u1, "PS_U1"), (s.u2, "PS_U2"),
-                         (s.w_load, "PS_WLoad")):
-                q(v, n)
-            if clipped:
-                f |= P.FAULT_CLIPPED
-            if held & 1:
-                f |= P.FAULT_CMD_HELD
-            if held & 2:
-                f |= FAULT_AMP_OFF
-            vals = (t1, t2, f)
-        return self.tx.pack("PLANT_STATUS", page, *vals)
+        return self.tx.pack("PLANT_STATUS", page, *self.status_q.values(page, snap))
 
     # ------------------------------------------------------------------ reporting
     def watchdog_report(self) -> dict:

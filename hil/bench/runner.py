@@ -46,13 +46,14 @@ import can
 
 from hil.bench.analysis import analyze
 from hil.bench.board_node import BoardNode
-from hil.bench.host import Host, HostRecord
+from hil.bench.host import Host
+from hil.bench.record import HostRecord
 from hil.bench.plant_node import PlantNode
 from hil.params import Params
 from hil.wire.recorder import Recorder, Stamps
 
 __all__ = ["Attached", "BenchResult", "NodeThread", "Processes", "Started", "Threads", "Topology",
-           "child_popen", "finish", "run_bench", "started_nodes", "switch_interval", "TRANSPORTS"]
+           "child_popen", "end_process", "finish", "run_bench", "started_nodes", "switch_interval", "TRANSPORTS"]
 
 TRANSPORTS = ("udp", "hub")
 
@@ -344,7 +345,7 @@ def run_bench(params: Params, topology: Topology, out_dir: str | Path = ".", *, 
     whose suffix picks the format; lockstep time stamps at ``bitrate`` [bit/s]); ``report``: report.json, summary.txt, plots.png;
     ``stop_event``: ends the run early (SIGINT/SIGTERM); ``progress(done, total)``: about once a
     second; ``host_kw``: more :class:`hil.bench.host.Host` options.  Raises
-    :class:`hil.bench.host.BenchError` when the run could not be carried out (report.json says so).
+    :class:`hil.bench.record.BenchError` when the run could not be carried out (report.json says so).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

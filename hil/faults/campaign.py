@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.bench.host import BenchError
+from hil.bench.record import BenchError
 from hil.bench.runner import Threads, run_bench
 from hil.faults.assessment import FaultRun, Probe, ProbeHook, assess, row_passed, tracking_error
 from hil.faults.injection import (KINDS, MESSAGE_KINDS, NODES, Babbler, CycleClock, Fault, FaultArm, FaultPlan,

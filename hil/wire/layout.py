@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 __all__ = ["Field", "PageLayout", "BIT_CONSTANTS", "ENUM_CONSTANTS", "page_layouts", "constants",
-           "raw_limits", "HEADER_BITS"]
+           "raw_limits", "HEADER_BITS", "split_wide", "join_wide"]
 
 #: Python constant -> DBC 1-bit signal; the constant is the signal's mask in its flag word
 BIT_CONSTANTS = {
@@ -206,3 +206,29 @@ def constants(db) -> dict:
                 raise ValueError(f"DBC: value table of {other} differs from {sig}'s")
         out.update({prefix + name: v for name, v in table.items()})
     return out
+
+
+def split_wide(values: tuple, lay) -> tuple:
+    """24-bit fields as (low 16, high 8) pairs for the struct (two's complement if signed)."""
+    out = []
+    for v, f in zip(values, lay.fields):
+        if f.wide:
+            u = v & 0xFFFFFF
+            out += (u & 0xFFFF, u >> 16)
+        else:
+            out.append(v)
+    return tuple(out)
+
+
+def join_wide(vals: tuple, lay) -> tuple:
+    """The inverse of :func:`split_wide`: the struct's (low 16, high 8) pairs as 24-bit values."""
+    res, i = [], 0
+    for f in lay.fields:
+        if f.wide:
+            u = vals[i] | (vals[i + 1] << 16)
+            res.append(u - 0x1000000 if f.signed and u & 0x800000 else u)
+            i += 2
+        else:
+            res.append(vals[i])
+            i += 1
+    return tuple(res)

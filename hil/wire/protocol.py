@@ -38,14 +38,15 @@ from __future__ import annotations
 
 import functools
 import struct
-import time
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import Mapping
 
 from hil.wire import layout as _layout
 from hil.wire.busload import BusLoad, BusLoadRow, bus_load, frame_bits  # noqa: F401  (re-exported)
 from hil.wire.dbc import DBC_PATH, TAG_MOD, data_ids as _data_ids, load_database  # noqa: F401  (re-exported)
 from hil.wire.e2e import crc8_h2f, e2e_p2_crc  # noqa: F401  (re-exported)
+from hil.wire.endpoint import Receiver, RxStats, Sender  # noqa: F401  (re-exported)
+from hil.wire.layout import join_wide, split_wide
 
 __all__ = ["DBC_PATH", "TAG_MOD", "COUNTER_SAT", "load_database", "crc8_h2f", "e2e_p2_crc", "FrameSpec", "Protocol",
            "default_protocol", "name_prefix", "wrap24", "sat_u16", "Sender", "RxStats", "Receiver", "tag_ahead",
@@ -194,7 +195,7 @@ class Protocol:
             page = nibble
         s = spec.pages[page][0]
         if spec.wide:
-            values = _split_wide(values, spec.layouts[page])
+            values = split_wide(values, spec.layouts[page])
         b1 = (counter & 0xF) | ((nibble & 0xF) << 4)
         body = s.pack(0, b1, *values)
         crc = e2e_p2_crc(memoryview(body)[1:], spec.data_ids[counter & 0xF])
@@ -208,7 +209,7 @@ class Protocol:
         page = nib if spec.multiplexed else None
         vals = spec.pages[page][0].unpack(data)[2:]
         if spec.wide:
-            vals = _join_wide(vals, spec.layouts[page])
+            vals = join_wide(vals, spec.layouts[page])
         return b1 & 0xF, nib, vals
 
     # ---------------- cantools reference (slow; tests, tools) ----------------
@@ -236,31 +237,6 @@ def name_prefix(spec: FrameSpec) -> str:
     return spec.nibble.split("_", 1)[0]
 
 
-def _split_wide(values: tuple, lay) -> tuple:
-    """24-bit fields as (low 16, high 8) pairs for the struct (two's complement if signed)."""
-    out = []
-    for v, f in zip(values, lay.fields):
-        if f.wide:
-            u = v & 0xFFFFFF
-            out += (u & 0xFFFF, u >> 16)
-        else:
-            out.append(v)
-    return tuple(out)
-
-
-def _join_wide(vals: tuple, lay) -> tuple:
-    res, i = [], 0
-    for f in lay.fields:
-        if f.wide:
-            u = vals[i] | (vals[i + 1] << 16)
-            res.append(u - 0x1000000 if f.signed and u & 0x800000 else u)
-            i += 2
-        else:
-            res.append(vals[i])
-            i += 1
-    return tuple(res)
-
-
 def wrap24(v: int) -> int:
     """Two's-complement wrap of an integer to 24 bits (motor positions on the wire)."""
     u = v & 0xFFFFFF
@@ -276,141 +252,6 @@ def sat_u16(v: int) -> int:
 def default_protocol() -> Protocol:
     """The packaged protocol (parsed once per process)."""
     return Protocol()
-
-
-# ----------------------------------------------------------------------------------------------
-# senders and receivers
-# ----------------------------------------------------------------------------------------------
-class Sender:
-    """Alive counters of the messages one node sends; :meth:`pack` returns frame bytes."""
-
-    def __init__(self, proto: Protocol, names: Iterable[str]):
-        self.proto = proto
-        self.counters = {n: 0 for n in names}
-        for n in self.counters:
-            proto.spec(n)
-
-    def pack(self, name: str, nibble: int, *values: int) -> bytes:
-        c = self.counters[name]
-        self.counters[name] = (c + 1) & 0xF
-        return self.proto.pack(name, c, nibble, values)
-
-    def pack_named(self, name: str, page: int, mapping: Mapping[str, int]) -> bytes:
-        """:meth:`pack` of a multiplexed page from raw values by field name (other keys ignored)."""
-        return self.pack(name, page, *self.proto.values_of(name, page, mapping))
-
-    def pack_secured(self, name: str, nibble: int, secoc, *values: int) -> bytes:
-        """:meth:`pack` of a secured PDU (``HOST_HEARTBEAT_SEC``): ``values`` are its fields but the last
-        two, which are the freshness byte and the truncated MAC that ``secoc`` (:class:`hil.wire.secoc.SecOC`)
-        computes over the authentic bytes 1..DLC-5 (see hil/wire/secoc.py)."""
-        c = self.counters[name]
-        self.counters[name] = (c + 1) & 0xF
-        fv = secoc.next_freshness()
-        draft = self.proto.pack(name, c, nibble, (*values, fv & 0xFF, 0))
-        mac = secoc.mac(draft[1:-4], fv)
-        return self.proto.pack(name, c, nibble, (*values, fv & 0xFF, int.from_bytes(mac, "little")))
-
-
-@dataclass
-class RxStats:
-    """Frames a receiver dropped, by reason (and how many it accepted)."""
-    accepted: int = 0
-    bad_dlc: int = 0
-    bad_crc: int = 0
-    stale: int = 0
-    skipped: int = 0
-    unknown_id: int = 0
-    ignored: int = 0     # valid DBC frames this node does not consume (not an error)
-
-    def dropped(self) -> int:
-        return self.bad_dlc + self.bad_crc + self.stale + self.skipped + self.unknown_id
-
-    def as_dict(self) -> dict:
-        return {"accepted": self.accepted, "bad_dlc": self.bad_dlc, "bad_crc": self.bad_crc,
-                "stale": self.stale, "skipped": self.skipped, "unknown_id": self.unknown_id,
-                "ignored": self.ignored}
-
-
-class Receiver:
-    """Checks and decodes the frames one node consumes; counts and drops bad ones.
-
-    ``accept`` lists the message names the node consumes; other DBC frames are
-    ignored (counted in ``stats.ignored``, not as errors) without checking.
-    ``resync_s``: after this long without a valid frame of an ID the next
-    counter value is accepted as is (a restarted sender).
-    ``secured``: message name -> :class:`hil.wire.secoc.SecOC` of the secured PDUs among
-    ``accept``; their authenticator and freshness are verified after the CRC and before the
-    alive counter, so a refused frame (counted in that SecOC's ``stats``) never touches the
-    counter state of the genuine sender's frames.
-    """
-
-    def __init__(self, proto: Protocol, accept: Iterable[str], resync_s: float = 0.5,
-                 secured: Mapping[str, object] | None = None):
-        self.proto = proto
-        self.stats = RxStats()
-        self.resync_s = resync_s
-        self._secured = {proto.spec(n).frame_id: sec for n, sec in (secured or {}).items()}
-        self._accept: dict[int, FrameSpec] = {}
-        for n in accept:
-            s = proto.spec(n)
-            self._accept[s.frame_id] = s
-        self._known = set(proto.by_id)
-        self._last: dict[int, int] = {}        # frame id -> last accepted counter
-        self._last_t: dict[int, float] = {}
-
-    def reset_counters(self) -> None:
-        """Forget the alive counters (accept any next value), e.g. at the start of a run."""
-        self._last.clear()
-        self._last_t.clear()
-
-    def feed(self, msg) -> tuple[str, int, tuple] | None:
-        """Check one python-can message; return (name, nibble, raw values) or None if dropped/ignored."""
-        st = self.stats
-        fid = msg.arbitration_id
-        spec = self._accept.get(fid)
-        if spec is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            if fid in self._known and not (msg.is_extended_id or msg.is_remote_frame
-                                           or msg.is_error_frame or msg.is_fd):
-                st.ignored += 1
-            else:
-                st.unknown_id += 1
-            return None
-        data = msg.data
-        if len(data) != spec.dlc or msg.dlc != spec.dlc:
-            st.bad_dlc += 1
-            return None
-        b1 = data[1]
-        ctr = b1 & 0xF
-        nib = b1 >> 4
-        if spec.multiplexed and nib not in spec.pages:
-            st.unknown_id += 1
-            return None
-        if e2e_p2_crc(memoryview(data)[1:], spec.data_ids[ctr]) != data[0]:
-            st.bad_crc += 1
-            return None
-        if self._secured and fid in self._secured \
-                and self._secured[fid].verify(data[1:-4], data[-4], data[-3:]) != "ok":
-            return None                    # counted by reason in the SecOC's stats
-        now = time.monotonic()
-        last = self._last.get(fid)
-        if last is not None and now - self._last_t[fid] <= self.resync_s:
-            delta = (ctr - last) & 0xF
-            if delta == 0:
-                st.stale += 1
-                return None
-            if delta != 1:
-                st.skipped += 1
-                self._last[fid] = ctr
-                self._last_t[fid] = now
-                return None
-        self._last[fid] = ctr
-        self._last_t[fid] = now
-        st.accepted += 1
-        page = nib if spec.multiplexed else None
-        vals = spec.pages[page][0].unpack(data)[2:]
-        if spec.wide:
-            vals = _join_wide(vals, spec.layouts[page])
-        return spec.name, nib, vals
 
 
 # ----------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import can
 import pytest
 
 from hil.bench.board_node import BoardNode
-from hil.bench.host import BenchError
+from hil.bench.record import BenchError
 from hil.bench.plant_node import PlantNode
 from hil.bench.runner import Attached, NodeThread, Processes, Threads, run_bench
 from hil.params import Params

@@ -10,6 +10,7 @@ import time
 import can
 import pytest
 
+from hil.bench.runner import end_process
 from hil.commands import bridge as bridge_cmd
 from hil.serial.port import PtyPort
 from hil.serial.serial_bus import SerialBus
@@ -120,9 +121,4 @@ def test_processes_plant_board_on_a_pty_bridge_and_harness(tmp_path):
             assert '"steps": 1000' in (tmp_path / "board.out").read_text()
         finally:
             for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    try:
-                        p.wait(5)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
+                end_process(p)

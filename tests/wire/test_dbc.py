@@ -219,7 +219,7 @@ def test_the_nodes_pages_and_the_analysis_go_by_signal_name(monkeypatch):
     """Reorder fields in the DBC: the nodes' frames still decode (cantools) to the right counters, and the
     analysis reads them back under the right report keys (positional code would swap them)."""
     from hil.bench import analysis, board_node, plant_node
-    from hil.bench.host import HostRecord
+    from hil.bench.record import HostRecord
     proto = _swapped_protocol()
     assert proto.fields("PLANT_DIAG", 0) == ("PD_Stale", "PD_BadCrc", "PD_BadDlc")
     params = Params()
