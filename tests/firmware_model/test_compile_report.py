@@ -205,6 +205,11 @@ N, W, B = P.plant.gear_ratio, P.plant.omega_rated, P.interface.load_encoder_bits
     ((ControllerDesign(), N, W, B), {"speed_word_fullscale": 0},
      "speed_word_fullscale = 0 must be an integer in 1..2^15 (speed words are int16)"),
     ((ControllerDesign(), N, W, B), {"speed_word_max": 32768}, "speed_word_max = 32768 does not fit int16 (max 32767)"),
+    ((ControllerDesign(), N, W, B), {"speed_word_fullscale": True},
+     "speed_word_fullscale = True must be an integer in 1..2^15 (speed words are int16)"),
+    ((ControllerDesign(), N, W, B), {"speed_word_max": 1000.0},
+     "speed_word_max = 1000.0 must be an integer in 1..2^15 (speed words are int16)"),
+    ((ControllerDesign(), N, W, True), {}, "load_encoder_bits = True must be an integer in 8..30 (theta is q31 counts)"),
     ((_forged(r_f=1.5), N, W, B), {}, "controller.r_f = 1.5 must be <= 1 (the fade width never exceeds the "
                                       "envelope: q31)"),
     ((_forged(r_f=-0.5), N, W, B), {}, "controller.r_f [-] = -0.5 must be >= 0"),
@@ -303,3 +308,17 @@ def test_a_fade_slope_beyond_q31_at_shift_1_is_refused_naming_it():
     assert msg.startswith("compile_board: fade slope k_f = delta / v_f = "), msg
     assert msg.endswith(" does not fit its format (q31 / 2^SF, product q63): it needs at least 11 significant bits "
                         "in a q31 coefficient with a shift <= 62"), msg
+
+
+def test_an_angle_format_beyond_q31_is_refused_naming_the_signal():
+    """30-bit encoder, bias 1000 deg: half a turn + x_max + delta > 2^31 - 1 counts even at F = 0."""
+    d = dataclasses.replace(P.controller, compensator="bias", delta_deg=1000.0)
+    with pytest.raises(ValueError) as e:
+        compile_board(d, N, W, 30)
+    head = "compile_board: largest angle signal = "
+    tail = " counts does not fit q31 (angle format A = counts * 2^0): reduce load_encoder_bits or delta"
+    msg = str(e.value)
+    assert msg.startswith(head) and msg.endswith(tail), msg
+    x_max = W * 32767 / 32768 / (N * d.Kv) * 2 ** 30 / (2 * math.pi)
+    expected = 2 ** 29 + x_max + math.radians(1000.0) * 2 ** 30 / (2 * math.pi) + 1
+    assert float(msg[len(head):-len(tail)]) == pytest.approx(expected, rel=1e-12)
