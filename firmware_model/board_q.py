@@ -335,7 +335,8 @@ def _compile_fade(design: ControllerDesign, sc: _Scales, frac: int, delta_q: int
     """Fade coefficients: vf_q (A), kf_q / 2^SF = delta / v_f, the envelope lag af (T_f); and their reports.
 
     kf is quantised against the realised vf_q and delta_q (kf = delta_q / vf_q), so that the bias
-    at v = 0, rnd(kf_q vf_q >> SF), is delta_q within one LSB; kf_q * vf_q < 2^62 (q63 product).
+    at v = 0, b0 = rnd(kf_q vf_q >> SF), is delta_q within vf_q / 2^(SF+1) + 1/2 (one LSB, unless the
+    head room b0 < 2^31 - 1 holds SF down: delta_q near 2^31); kf_q * vf_q < 2^62 (q63 product).
     """
     import math
     v_f = _finite_pos("controller.v_f_deg [deg]", design.v_f_deg)

@@ -31,7 +31,10 @@ CASES = [("cross", {}, 24, 32768, 32767),
          ("crossfade", {"r_f": 0.0, "T2": 0.05}, 20, 1000, 999),
          ("none", {"Kv": 20.0, "delta_deg": 0.0}, 16, 32768, 32767),
          # x_max = 2^21 - 32 counts: the integrator's head room x_max 2^SX + ki_q half < 2^62 binds at SX = 41
-         ("cross", {"Kv": 0.25}, 24, 32768, 32767)]
+         ("cross", {"Kv": 0.25}, 24, 32768, 32767),
+         # delta_q = 2^31 - 1, vf_q = 1004: at the largest q31 shift rnd(k_f vf_q >> SF) would be 2^31 (SF = 9)
+         ("cross", {"delta_deg": 360.0 * (1 - 2 ** -31), "v_f_deg": math.degrees(1004 / 2 ** 31 * 2 * math.pi)},
+          24, 32768, 32767)]
 
 
 def _compile(comp, changes, bits, fullscale, word_max):
@@ -123,8 +126,9 @@ def test_report_entries_name_unit_requested_realised_and_format(case):
         assert (e.unit, e.fmt) == (unit, fmt), name
         assert e.requested == pytest.approx(requested, rel=1e-12, abs=1e-300), name
         assert e.realised == pytest.approx(realised, rel=1e-12, abs=1e-300), name
-    # the realised bias at rest is delta within one LSB of A (kf quantised against the realised vf_q, delta_q)
-    assert abs(b0 - k.delta_q) <= 1
+    # the realised bias at rest is delta_q within the quantisation of k_f times vf_q, + 1/2 for the rounding
+    # (kf quantised against the realised vf_q and delta_q; one LSB unless SF is held down), and it fits q31
+    assert abs(b0 - k.delta_q) <= k.vf_q / 2 ** (k.kf_shift + 1) + 0.5 and b0 <= INT32_MAX
 
 
 def _largest_shift(value, q, s, max_shift, headroom_ok):
@@ -151,6 +155,8 @@ def test_every_shift_is_the_largest_that_fits(case):
     _largest_shift(d.Ts / d.Ti, k.ki_q, k.ki_shift, 62, pi_room)
     if d.Kv == 0.25:                                 # the head-room case: q31 alone would allow SX = 42
         assert k.ki_shift == 40 and round(d.Ts / d.Ti * 2 ** 41) <= INT32_MAX
+    if k.vf_q == 1004:                               # the b0 < 2^31 - 1 case: q31 alone would allow SF = 9
+        assert k.delta_q == INT32_MAX and k.kf_shift == 8 and round(k.delta_q / k.vf_q * 2 ** 9) <= INT32_MAX
     for q, s, T in ((k.a1_q, k.a1_shift, d.T1), (k.a2_q, k.a2_shift, d.T2), (k.af_q, k.af_shift, d.T_f),
                     (k.ae_q, k.ae_shift, d.T_E)):
         _largest_shift(_lag(T, d.Ts), q, s, 62, lag_room)
@@ -209,7 +215,8 @@ N, W, B = P.plant.gear_ratio, P.plant.omega_rated, P.interface.load_encoder_bits
      "speed_word_fullscale = True must be an integer in 1..2^15 (speed words are int16)"),
     ((ControllerDesign(), N, W, B), {"speed_word_max": 1000.0},
      "speed_word_max = 1000.0 must be an integer in 1..2^15 (speed words are int16)"),
-    ((ControllerDesign(), N, W, True), {}, "load_encoder_bits = True must be an integer in 8..30 (theta is q31 counts)"),
+    ((ControllerDesign(), N, W, True), {},
+     "load_encoder_bits = True must be an integer in 8..30 (theta is q31 counts)"),
     ((_forged(r_f=1.5), N, W, B), {}, "controller.r_f = 1.5 must be <= 1 (the fade width never exceeds the "
                                       "envelope: q31)"),
     ((_forged(r_f=-0.5), N, W, B), {}, "controller.r_f [-] = -0.5 must be >= 0"),
@@ -217,6 +224,7 @@ N, W, B = P.plant.gear_ratio, P.plant.omega_rated, P.interface.load_encoder_bits
     ((_forged(v_f_deg=1e-9), N, W, B), {}, "controller.v_f_deg = 1e-09 does not fit q31 in format A = counts * 2^7 "
                                            "(needs 1 <= v_f * 2^7 counts <= 2^31 - 1)"),
     ((_forged(T_f=-1.0), N, W, B), {}, "controller.T_f [s] = -1.0 must be >= 0"),
+    ((_forged(v_f_deg=-1.0), N, W, B), {}, "controller.v_f_deg [deg] = -1.0 must be > 0"),
 ])
 def test_refusals_name_the_value_and_the_rule_in_one_line(args, kwargs, message):
     with pytest.raises(ValueError) as e:

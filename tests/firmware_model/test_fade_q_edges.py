@@ -158,3 +158,23 @@ def test_envfade_channel_saturation_is_counted_each_step(sign):
         th, other = ("th1", "th2") if sign > 0 else ("th2", "th1")
         assert st.counters()[th] == step and st.counters()[other] == 0
         assert getattr(st, th) == (Q31_MAX if sign > 0 else fx.INT32_MIN)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_crossfade_channel_saturation_is_counted_each_step(sign):
+    """The 15-bit ratio of crossfade_bias_q31 can round (w - |v|) / w up to 1: with delta_q = 2^31 - 1 (a forged
+    block: compile_board keeps delta far smaller), w = 2^31 - 1 (r_f = 1, the envelope forced to the rail)
+    and |v| = 2, b = delta, so th1 = p + b or th2 = n - b leaves q31; the saturating add clips it and counts
+    each step once."""
+    k0 = _coeffs("crossfade")
+    k = dataclasses.replace(k0, delta_q=Q31_MAX, r_q=1 << k0.r_shift)
+    st = board_init(k)
+    for step in range(1, 4):
+        st.x_acc = (2 * sign) << k.x_to_a                   # theta = 0: v = +-2
+        st.lag1.acc = st.lag1.y = 0
+        st.lag2.acc, st.lag2.y = Q31_MAX << k.ae_shift, Q31_MAX
+        board_step(st, k, 0, 0)
+        assert st.v == 2 * sign
+        th, other = ("th1", "th2") if sign > 0 else ("th2", "th1")
+        assert getattr(st, th) == (Q31_MAX if sign > 0 else fx.INT32_MIN)
+        assert st.counters()[th] == step and st.counters()[other] == 0
