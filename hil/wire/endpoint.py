@@ -127,10 +127,14 @@ class Receiver:
         if e2e_p2_crc(memoryview(data)[1:], spec.data_ids[ctr]) != data[0]:
             st.bad_crc += 1
             return None
-        if self._secured and fid in self._secured \
-                and self._secured[fid].verify(data[1:-4], data[-4], data[-3:]) != "ok":
-            return None                    # counted by reason in the SecOC's stats
         now = time.monotonic()
+        if self._secured and fid in self._secured:
+            verdict = self._secured[fid].verify(data[1:-4], data[-4], data[-3:])
+            if verdict != "ok":            # counted by reason in the SecOC's stats
+                if verdict == "late":      # the genuine sender's frame, refused: its counter still counts
+                    self._last[fid] = ctr
+                    self._last_t[fid] = now
+                return None
         last = self._last.get(fid)
         if last is not None and now - self._last_t[fid] <= self.resync_s:
             delta = (ctr - last) & 0xF

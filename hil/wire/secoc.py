@@ -14,14 +14,16 @@ Profile ("24Bit-CMAC-8Bit-FV", as AUTOSAR SecOC profile 1):
 with DataId the CAN identifier (0x0704) and the E2E CRC of byte 0 computed last over bytes
 1..7.  The freshness value is time based: milliseconds since the Unix epoch, strictly
 increasing per sender (two frames in one millisecond get consecutive values).  A receiver
-rebuilds the full value from its own clock: the value nearest to its ``now`` whose low byte
-is the one received.  It accepts a frame when the authenticator matches that value, the value
-lies within ``window_ms`` of its clock, and it is greater than the last value it accepted.
+rebuilds the full value from its own clock: the latest value not more than ``future_ms`` ahead
+of its ``now`` whose low byte is the one received.  It accepts a frame when the authenticator
+matches that value, the value is at most ``past_ms`` old (a frame's delay in queues, a slow
+receiver) and at most ``future_ms`` ahead (clock skew), and it is greater than the last value it
+accepted.
 So a replay within the window is refused as *not fresh*, and a forgery as *failed
 authentication*.  An authentic frame older than the 8 wire bits reach (delayed, or replayed
 up to about 2 s later) is still named *not fresh*: after a failed check the MAC is tried
 against the :data:`LOOK_BACK` earlier values with the same low byte, only to name the cause.  The sender
-and the receivers need clocks that agree to well within ``window_ms`` (one machine, or PTP/NTP
+and the receivers need clocks that agree to well within ``future_ms`` (one machine, or PTP/NTP
 on a bench of several).
 
 Keys are 16 bytes, stored as 32 hexadecimal digits in a file (:func:`load_key`).
@@ -35,15 +37,18 @@ from pathlib import Path
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-__all__ = ["KEY_BYTES", "MAC_BYTES", "DEFAULT_WINDOW_MS", "SecOC", "SecocStats", "load_key",
+__all__ = ["KEY_BYTES", "MAC_BYTES", "DEFAULT_PAST_MS", "DEFAULT_FUTURE_MS", "SecOC", "SecocStats", "load_key",
            "cmac_aes128", "for_run_control", "KeyFile", "key_file", "add_secoc_argument", "secoc_of"]
 
 #: AES-128 key length [bytes]
 KEY_BYTES = 16
 #: truncated authenticator on the wire [bytes] (24 bits)
 MAC_BYTES = 3
-#: freshness acceptance window [ms]: |rebuilt FV - receiver clock| must not exceed it
-DEFAULT_WINDOW_MS = 100
+#: freshness acceptance window [ms]: a frame may be this old on arrival (queues, a loaded receiver:
+#: 100 ms was too tight for a TCG guest) ...
+DEFAULT_PAST_MS = 200
+#: ... and its sender's clock this far ahead of the receiver's; past + future < 256 (8 wire bits)
+DEFAULT_FUTURE_MS = 30
 #: earlier 256-ms epochs a failed frame is also tried against, to tell an old authentic frame
 #: (not fresh) from a forgery (auth failed); costs at most this many more CMACs per refused frame
 LOOK_BACK = 8
@@ -95,16 +100,18 @@ class SecOC:
     ``clock``: seconds since the Unix epoch (``time.time``); injectable for tests.
     """
 
-    def __init__(self, key: bytes, data_id: int, *, window_ms: int = DEFAULT_WINDOW_MS, clock=time.time):
+    def __init__(self, key: bytes, data_id: int, *, past_ms: int = DEFAULT_PAST_MS,
+                 future_ms: int = DEFAULT_FUTURE_MS, clock=time.time):
         if not isinstance(key, (bytes, bytearray)) or len(key) != KEY_BYTES:
             raise ValueError(f"SecOC key must be {KEY_BYTES} bytes")
         if not 0 <= data_id <= 0xFFFF:
             raise ValueError(f"SecOC data id must be 16 bits, got {data_id!r}")
-        if not 0 < window_ms < 128:
-            raise ValueError(f"SecOC window must be 1..127 ms (8 freshness bits on the wire), got {window_ms!r}")
+        if not (0 < past_ms and 0 <= future_ms and past_ms + future_ms < 256):
+            raise ValueError(f"SecOC window: past_ms > 0, future_ms >= 0 and past_ms + future_ms < 256 "
+                             f"(8 freshness bits on the wire), got {past_ms!r}, {future_ms!r}")
         self._key = bytes(key)
         self._id = data_id.to_bytes(2, "big")
-        self.window_ms = int(window_ms)
+        self.past_ms, self.future_ms = int(past_ms), int(future_ms)
         self.clock = clock
         self._last_sent = 0
         self._last_accepted = 0
@@ -128,34 +135,47 @@ class SecOC:
         fv = self.next_freshness()
         return fv & 0xFF, self.mac(authentic, fv)
 
-    def _was_authentic(self, authentic: bytes, fv: int, mac: bytes) -> bool:
-        """Whether the MAC fits one of the :data:`LOOK_BACK` earlier values with the same low byte (a frame
-        delayed, e.g. queued before the receiver listened, or replayed, up to ~2 s old): only so the
-        counters name the cause; such a frame is refused all the same."""
-        return any(self.mac(authentic, fv - 256 * k) == mac for k in range(1, LOOK_BACK + 1))
+    def _authentic_earlier(self, authentic: bytes, fv: int, mac: bytes) -> int | None:
+        """The one of the :data:`LOOK_BACK` earlier values with the same low byte that the MAC fits (a frame
+        delayed, e.g. queued before the receiver listened, or replayed, up to ~2 s old), or None: only so
+        the counters name the cause; such a frame is refused all the same."""
+        for k in range(1, LOOK_BACK + 1):
+            if self.mac(authentic, fv - 256 * k) == mac:
+                return fv - 256 * k
+        return None
 
     def rebuild(self, fv8: int) -> int:
-        """The full freshness value nearest to the receiver's clock whose low byte is ``fv8``."""
-        now = self._now_ms()
-        return now + ((fv8 - now + 128) & 0xFF) - 128
+        """The full freshness value with low byte ``fv8``: the latest one at most ``future_ms`` ahead of
+        the receiver's clock."""
+        hi = self._now_ms() + self.future_ms
+        return hi - ((hi - fv8) & 0xFF)
 
     def verify(self, authentic: bytes, fv8: int, mac: bytes) -> str:
-        """Check one received frame: ``"ok"``, ``"auth_failed"`` or ``"not_fresh"`` (counted in :attr:`stats`)."""
+        """Check one received frame: ``"ok"``, ``"auth_failed"``, ``"replayed"`` or ``"late"`` (the last two
+        counted together as ``not_fresh`` in :attr:`stats`).
+
+        ``"late"``: authentic and newer than every frame accepted so far, but older than ``past_ms`` (it
+        waited in a queue or for a stalled receiver): the genuine sender's frame, refused, after which the
+        caller may advance its alive-counter state (:class:`hil.wire.endpoint.Receiver` does).
+        ``"replayed"``: authentic but not newer than the last accepted frame."""
         fv = self.rebuild(fv8)
         st = self.stats
         mac = bytes(mac)
         if self.mac(authentic, fv) != mac:
-            if self._was_authentic(authentic, fv, mac):
-                st.not_fresh += 1          # authentic but older than the 8 wire bits reach: delayed or replayed
-                return "not_fresh"
-            st.auth_failed += 1
-            return "auth_failed"
-        if fv <= self._last_accepted or abs(fv - self._now_ms()) > self.window_ms:
-            st.not_fresh += 1
-            return "not_fresh"
-        self._last_accepted = fv
-        st.accepted += 1
-        return "ok"
+            old = self._authentic_earlier(authentic, fv, mac)
+            if old is None:
+                st.auth_failed += 1
+                return "auth_failed"
+            fv = old                        # authentic, older than the 8 wire bits reach
+        elif fv >= self._now_ms() - self.past_ms and fv > self._last_accepted:
+            self._last_accepted = fv
+            st.accepted += 1
+            return "ok"
+        st.not_fresh += 1
+        if fv > self._last_accepted:
+            self._last_accepted = fv
+            return "late"
+        return "replayed"
 
 
 def for_run_control(key: bytes, proto=None, **kw) -> SecOC:

@@ -48,9 +48,9 @@ def test_a_fresh_authentic_frame_is_accepted_and_its_replay_is_not():
     fv8, mac = tx.protect(b"\x20\x05\x00")
     clk.t += 0.003
     assert rx.verify(b"\x20\x05\x00", fv8, mac) == "ok"
-    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "not_fresh"          # replayed within the window
+    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "replayed"           # replayed within the window
     clk.t += 0.5
-    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "not_fresh"          # 0.5 s later: found in the look-back
+    assert rx.verify(b"\x20\x05\x00", fv8, mac) == "replayed"           # 0.5 s later: found in the look-back
     clk.t += 3.0
     assert rx.verify(b"\x20\x05\x00", fv8, mac) == "auth_failed"        # beyond it: like a forgery
     assert rx.stats.as_dict() == {"accepted": 1, "auth_failed": 1, "not_fresh": 2, "unauthenticated": 0}
@@ -81,15 +81,23 @@ def test_freshness_is_strictly_increasing_and_rebuilt_across_the_low_byte_wrap()
     assert rx.stats.accepted == 20
 
 
-def test_a_sender_clock_outside_the_window_is_not_fresh():
+def test_the_window_takes_delays_up_to_past_ms_and_clock_skew_up_to_future_ms():
     clk_tx, clk_rx = Clock(), Clock()
-    tx, rx = SecOC(KEY, 0x704, clock=clk_tx), SecOC(KEY, 0x704, clock=clk_rx, window_ms=50)
+    tx, rx = SecOC(KEY, 0x704, clock=clk_tx), SecOC(KEY, 0x704, clock=clk_rx, past_ms=200, future_ms=30)
     clk_tx.t += 0.080
     fv8, mac = tx.protect(b"\x20\x00\x00")
-    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "not_fresh"      # 80 ms ahead > 50 ms window
-    clk_rx.t += 0.070
+    assert rx.verify(b"\x20\x00\x00", fv8, mac) != "ok"           # sender 80 ms ahead > 30 ms of skew
+    clk_rx.t += 0.060
     fv8, mac = tx.protect(b"\x20\x00\x00")
-    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "ok"
+    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "ok"           # 20 ms ahead
+    fv8, mac = tx.protect(b"\x20\x00\x00")
+    clk_rx.t += 0.190
+    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "ok"           # 170 ms late: a slow receiver
+    fv8, mac = tx.protect(b"\x20\x00\x00")
+    clk_rx.t += 0.215
+    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "late"         # 215 ms late > 200 ms, never seen before
+    assert rx.verify(b"\x20\x00\x00", fv8, mac) == "replayed"     # the same again
+    assert rx.stats.not_fresh == 2
 
 
 @pytest.mark.parametrize("content, why", [
@@ -135,7 +143,8 @@ def test_the_secured_heartbeat_on_the_wire():
 
 
 def test_bad_construction_is_refused():
-    for kw in ({"key": b"short"}, {"data_id": 1 << 16}, {"window_ms": 128}, {"window_ms": 0}):
+    for kw in ({"key": b"short"}, {"data_id": 1 << 16}, {"past_ms": 0}, {"future_ms": -1},
+               {"past_ms": 230, "future_ms": 26}):
         args = {"key": KEY, "data_id": 0x704} | kw
         with pytest.raises(ValueError):
             SecOC(args.pop("key"), args.pop("data_id"), **args)
@@ -147,3 +156,25 @@ def test_bus_load_counts_one_host_heartbeat():
     assert "HOST_HEARTBEAT" in names[0] and "HOST_HEARTBEAT_SEC" not in names[0]
     assert "HOST_HEARTBEAT_SEC" in names[1] and "HOST_HEARTBEAT" not in names[1]
     assert sec.load_worst - plain.load_worst == pytest.approx(10 * 40 / 1e6)    # 4 more bytes at 10 Hz
+
+
+def test_a_late_genuine_frame_is_refused_without_breaking_the_alive_counter():
+    """Refused as late (authentic, newer than any accepted, > past_ms old), it still advances the E2E
+    alive counter: the next genuine frame is not counted as skipped (a false 'bad frame' in the
+    SocketCAN guest, where a loaded node read a heartbeat 200+ ms late)."""
+    clk = Clock()
+    proto = P.default_protocol()
+    tx, rx = for_run_control(KEY, proto, clock=clk), for_run_control(KEY, proto, clock=clk)
+    snd = P.Sender(proto, ["HOST_HEARTBEAT_SEC"])
+    rcv = P.Receiver(proto, ["HOST_HEARTBEAT_SEC"], secured={"HOST_HEARTBEAT_SEC": rx})
+
+    def frame():
+        data = snd.pack_secured("HOST_HEARTBEAT_SEC", P.STATE_RUN, tx, 1)
+        return can.Message(arbitration_id=0x704, data=data, is_extended_id=False)
+    assert rcv.feed(frame()) is not None
+    late = frame()
+    clk.t += 0.3
+    assert rcv.feed(late) is None and rx.stats.not_fresh == 1
+    assert rcv.feed(frame()) is not None
+    assert rcv.stats.skipped == rcv.stats.stale == 0 and rx.stats.accepted == 2
+    assert rcv.feed(late) is None and rcv.stats.stale == 0        # its replay: refused, counter untouched
