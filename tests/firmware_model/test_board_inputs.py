@@ -52,6 +52,14 @@ def test_non_integer_inputs_are_refused_by_name(board, bad):
         board_step(board_init(k), k, 0, bad)
 
 
+def test_non_integer_input_message_names_the_argument_exactly(board):
+    _, k = board
+    with pytest.raises(TypeError, match=r"^board_step phi_c_counts must be an integer, got float 2\.5$"):
+        board_step(board_init(k), k, 2.5, 0)
+    with pytest.raises(TypeError, match=r"^board_step phi_l_counts must be an integer, got NoneType None$"):
+        board_step(board_init(k), k, 0, None)
+
+
 def test_as_int_contract():
     assert as_int(np.int32(-5), "x") == -5 and type(as_int(np.int32(-5), "x")) is int
     assert as_int(np.uint64(2 ** 63), "x") == 2 ** 63          # no wrap: the value is kept, range checks follow

@@ -178,3 +178,17 @@ def test_crossfade_channel_saturation_is_counted_each_step(sign):
         th, other = ("th1", "th2") if sign > 0 else ("th2", "th1")
         assert getattr(st, th) == (Q31_MAX if sign > 0 else fx.INT32_MIN)
         assert st.counters()[th] == step and st.counters()[other] == 0
+
+
+def test_crossfade_peak_envelope_decays_to_exactly_zero_at_rest():
+    """E <- max(|v|, E + a_E (0 - E)): at rest (v = 0) the q63 lag reaches its input 0 exactly and stays there
+    (T_E = 10 ms: a_E = 0.095, about 1000 steps from E = 10^6 A)."""
+    k = compile_params(Params().replace(controller={"compensator": "crossfade", "T_E": 0.01}))[0]
+    st = board_init(k)
+    st.lag2.acc, st.lag2.y = 10 ** 6 << k.ae_shift, 10 ** 6
+    seen = []
+    for _ in range(3000):
+        board_step(st, k, 0, 0)
+        seen.append(st.lag2.y)
+    assert st.v == 0 and seen[-1] == 0 and seen[-1000:] == [0] * 1000
+    assert all(a >= b for a, b in zip(seen, seen[1:]))               # monotone decay, never below 0
