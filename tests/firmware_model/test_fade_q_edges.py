@@ -192,3 +192,25 @@ def test_crossfade_peak_envelope_decays_to_exactly_zero_at_rest():
         seen.append(st.lag2.y)
     assert st.v == 0 and seen[-1] == 0 and seen[-1000:] == [0] * 1000
     assert all(a >= b for a, b in zip(seen, seen[1:]))               # monotone decay, never below 0
+
+
+def test_crossfade_envelope_keeps_its_accumulator_when_v_equals_it():
+    """E <- max(|v|, E + a_E (0 - E)) in a q63 accumulator acc = E 2^SE: the max takes |v| (and re-bases
+    acc = |v| 2^SE) only when |v| is LARGER than the decayed E; when they are equal, acc keeps its fraction.
+    Here the decayed acc is just above E - 1/2 LSB (it rounds up to E = |v|), so the next decay at rest
+    rounds down to E - 1; a re-based accumulator would still round to E.  Expected values from the
+    documented arithmetic (round half up), not from the model."""
+    k = _coeffs("crossfade")
+    st = board_init(k)
+    a, s, ae = 1000, k.ae_shift, k.ae_q
+    assert 2 <= ae * a < 1 << (s - 1)
+    acc1 = (a << s) - (1 << (s - 1)) + 1                   # the accumulator after the first decay step
+    st.lag2.acc, st.lag2.y = acc1 + ae * a, a              # so that acc + a_E (0 - E) = acc1 (y = rnd(acc) = a)
+    st.x_acc = a << k.x_to_a                               # theta = 0: v = |v| = a
+    board_step(st, k, 0, 0)
+    e1 = (acc1 >> s) + ((acc1 >> (s - 1)) & 1)
+    assert st.v == a and e1 == a and st.lag2.y == a and st.lag2.acc == acc1
+    st.x_acc = 0                                           # at rest: v = 0
+    board_step(st, k, 0, 0)
+    acc2 = acc1 - ae * e1
+    assert st.v == 0 and st.lag2.y == (acc2 >> s) + ((acc2 >> (s - 1)) & 1) == a - 1
