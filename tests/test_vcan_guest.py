@@ -21,12 +21,12 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "tools" / "vcan-guest"
-GUEST_TIMEOUT_S = 300      # the inner run takes well under a minute; this only stops a hang
+GUEST_TIMEOUT_S = 900      # the guest run takes 3-4 min under TCG (measured 222 s); this only stops a hang
 
 
 @pytest.mark.skipif(bool(os.environ.get("VCAN_GUEST")), reason="already inside the vcan guest")
 @pytest.mark.needs("qemu-x86-vcan")
-@pytest.mark.slow                     # ~100 s: in the slow set that .ci/run runs
+@pytest.mark.slow                     # ~4 min: in the slow set that .ci/run runs
 def test_socketcan_suite_passes_inside_the_qemu_guest(tmp_path):
     result = tmp_path / "result"
     log = tmp_path / "console.log"

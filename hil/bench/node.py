@@ -94,7 +94,6 @@ class Node:
         self._t_boot = self._t_active = time.monotonic()
         self._t_hb = 0.0
         self._hb_id = self.proto.spec(self.HEARTBEAT).frame_id if self.HEARTBEAT else None
-        self.drained = 0                        # frames queued before serve() began, forgotten (_drain_queued)
 
     # ------------------------------------------------------------------ sending
     def _send(self, frame_id: int, data: bytes) -> None:
@@ -195,22 +194,12 @@ class Node:
     def on_serve_end(self) -> None:
         """Called once when :meth:`serve` returns (the bus may be gone already)."""
 
-    def _drain_queued(self, limit_s: float = 0.2) -> int:
-        """Forget the frames queued before this node served (sent while it was still being built, e.g.
-        the host's heartbeats while a node process imports and compiles): a node acts only on frames that
-        arrive while it serves, and old run control would only be refused as not fresh."""
-        n, t_end = 0, time.monotonic() + limit_s
-        while time.monotonic() < t_end and self.bus.recv(0.0) is not None:
-            n += 1
-        return n
-
     def serve(self) -> None:
         """Serve frames until ``stop_event``, the last of ``runs`` runs, or ``idle_timeout`` without a frame."""
         from hil.wire.transport import set_rt_priority
         set_rt_priority(self.rt_priority)
         recv = self.bus.recv
         on_frame = self.on_frame
-        self.drained = self._drain_queued()
         self._heartbeat(force=True)
         self._t_active = time.monotonic()
         active_on_frame = self.ACTIVE_ON_FRAME

@@ -41,7 +41,7 @@ def bench_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     log = out / "candump.log"
     with open(log, "w") as f:
-        dump = subprocess.Popen([_tool("candump"), "-L", "vcan0"], stdout=f)
+        dump = subprocess.Popen([_tool("candump"), "-L", "-r", "8388608", "vcan0"], stdout=f)   # 8 MiB: TCG drains slowly
         time.sleep(0.3)              # candump has bound its socket (a TCG guest is slow to exec)
         try:
             res = run_in_process(Params(), out, clock="lockstep", n_cycles=N_CYCLES, record=True,

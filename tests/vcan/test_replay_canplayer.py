@@ -35,7 +35,7 @@ def test_canplayer_replays_a_lockstep_log_at_the_simulated_pace(tmp_path, vcan_c
     src = LINE.match(lines[0]).group(2)
     dump = tmp_path / "replayed.log"
     with open(dump, "w") as out:                       # candump (C) keeps up where a Python receiver would drop
-        rec = subprocess.Popen([shutil.which("candump") or "candump", "-L", vcan_channel], stdout=out)
+        rec = subprocess.Popen([shutil.which("candump") or "candump", "-L", "-d", "-r", "8388608", vcan_channel], stdout=out)
         try:
             time.sleep(0.5)
             t0 = time.monotonic()
@@ -46,7 +46,12 @@ def test_canplayer_replays_a_lockstep_log_at_the_simulated_pace(tmp_path, vcan_c
             rec.terminate()
             rec.wait(5)
     assert r.returncode == 0
-    replayed = [l for l in dump.read_text().splitlines() if l.strip()]
+    text = dump.read_text().splitlines()
+    drops = [ln for ln in text if "DROPCOUNT" in ln]
+    # -r: an 8 MiB socket buffer, the guest under TCG is slow to drain it (223 of 6499 lost with the
+    # default); -d: a capture that still dropped says so, instead of blaming the player
+    assert not drops, f"candump (this test's capture, not canplayer) dropped frames: {drops}"
+    replayed = [ln for ln in text if ln.strip()]
     assert len(replayed) == len(lines), (len(replayed), len(lines))
     assert [l.split()[2] for l in replayed] == [l.split()[2] for l in lines]          # same frames, same order
     assert span * 0.9 <= wall <= span * 1.5 + 1.0, (wall, span)     # the simulated pace, not the run's wall time

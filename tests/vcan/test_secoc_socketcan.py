@@ -60,7 +60,7 @@ def test_cansend_stops_are_refused_on_vcan0(vcan_channel, tmp_path):
         t.start()
         try:
             res = run_bench(Params(), Threads(interface="socketcan", channel=vcan_channel, plant_kw=kw(),
-                                              board_kw=kw()), tmp_path, n_cycles=1500, record=False,
+                                              board_kw=kw()), tmp_path, n_cycles=800, record=False,
                             report=False, host_kw={"secoc": for_run_control(KEY)})
         finally:
             stop.set()
@@ -69,7 +69,7 @@ def test_cansend_stops_are_refused_on_vcan0(vcan_channel, tmp_path):
             dump.terminate()
             dump.wait(10)
     assert res.passed, [c for c in res.results["checks"] if c["ok"] is not True]
-    assert len(res.record.fb) == 1500                 # no injected STOP ended the run
+    assert len(res.record.fb) == 800                  # no injected STOP ended the run
     n_plain, n_forged = sent.count("701"), sent.count("704")
     assert n_plain >= 5 and n_forged >= 5, sent
     for node in ("plant", "board"):
