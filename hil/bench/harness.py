@@ -34,18 +34,20 @@ def run_in_process(params: Params, out_dir: str | Path = ".", *, clock: str = "l
                    stop_event: threading.Event | None = None, max_miss_rate: float = 1e-3,
                    interface: str = "virtual", bus_kwargs: dict | None = None,
                    bus_wrapper=None, board_factory=None, rt_priority: int | None = None,
-                   poll_s: float | None = None, progress=None, log_files=None) -> BenchResult:
+                   poll_s: float | None = None, progress=None, log_files=None, secoc_key=None) -> BenchResult:
     """All three nodes as threads of this process on one python-can bus (default ``virtual``).
 
     Hooks for fault injection: ``bus_wrapper(bus, role)`` may wrap each node's bus
     (role "plant", "board" or "host") in anything with python-can's send/recv/shutdown;
     ``board_factory(bus, params, **kw)`` replaces :class:`hil.bench.board_node.BoardNode` (a faulty board).
+    ``secoc_key``: a :class:`hil.wire.secoc.KeyFile`: authenticated run control on all three nodes.
     """
+    node_kw = (lambda: {"secoc": secoc_key.secoc()}) if secoc_key is not None else dict
     topo = Threads(interface, channel, bus_kwargs, bus_wrapper=bus_wrapper, board_factory=board_factory,
-                   rt_priority=rt_priority, status_every=status_every)
+                   rt_priority=rt_priority, status_every=status_every, plant_kw=node_kw(), board_kw=node_kw())
     return run_bench(params, topo, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record,
                      report=report, stop_event=stop_event, max_miss_rate=max_miss_rate, poll_s=poll_s,
-                     progress=progress, log_files=log_files)
+                     progress=progress, log_files=log_files, host_kw=_secoc_host_kw(secoc_key))
 
 
 def run_attached(bus, params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep",

@@ -20,6 +20,8 @@ def add_parser(sub) -> None:
                                    "to ./hil-demo (--out DIR to change); exit 0 on pass, 1 on fail.")
     add_scenario_arguments(p)
     p.add_argument("--out", default="hil-demo", type=out_dir, metavar="DIR", help="output folder (default: ./hil-demo)")
+    from hil.wire.secoc import add_secoc_argument
+    add_secoc_argument(p)
     p.add_argument("--impl", choices=("python", "c"), default="python",
                    help="board implementation: the Python integer model (default) or the native C port")
     p.set_defaults(func=run)
@@ -35,7 +37,7 @@ def run(args) -> int:
     from hil.sim.loop import n_steps_for
     params = scenario_params(args)
     n = args.cycles if args.cycles is not None else n_steps_for(params)
-    print(P.bus_load(Ts=params.controller.Ts).format())
+    print(P.bus_load(Ts=params.controller.Ts, secured=args.secoc_key is not None).format())
     print(f"demo: {n} cycles ({n * params.controller.Ts:.1f} s simulated), {args.clock}, compensator "
           f"{params.controller.compensator}, virtual bus in one process ...", flush=True)
     t0 = time.perf_counter()
@@ -47,7 +49,7 @@ def run(args) -> int:
                                          record=not args.no_record, stop_event=stop,
                                          max_miss_rate=args.max_miss_rate, rt_priority=args.rt_priority,
                                          progress=progress, board_factory=_board_factory(args.impl),
-                                         log_files=logs)
+                                         log_files=logs, secoc_key=args.secoc_key)
         except harness.BenchError as e:
             print(f"backlash-hil demo: {e}", file=sys.stderr)
             return 2

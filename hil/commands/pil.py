@@ -31,6 +31,8 @@ def add_parser(sub) -> None:
                    help="send the firmware the bytes `backlash-hil bridge` sends a real board (every frame the "
                         "DBC sends the board, both delimiters); default: the PIL link, only the frames the "
                         "firmware consumes (docs/serial-link.md 6a)")
+    from hil.wire.secoc import add_secoc_argument
+    add_secoc_argument(p)
     p.set_defaults(func=run)
 
 
@@ -57,7 +59,8 @@ def run(args) -> int:
         try:
             r = run_pil(params, args.out, clock=args.clock, n_cycles=n, lead=args.lead,
                         record=not args.no_record, stop_event=stop, max_miss_rate=args.max_miss_rate,
-                        icount=icount, progress=progress, log_files=log_files(args), lean=not args.full_link)
+                        icount=icount, progress=progress, log_files=log_files(args), lean=not args.full_link,
+                        secoc_key=args.secoc_key.key if args.secoc_key is not None else None)
         except (BenchError, RuntimeError) as e:
             print(f"backlash-hil pil: {e}", file=sys.stderr)
             return 2

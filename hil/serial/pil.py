@@ -81,8 +81,10 @@ class Pil(Topology):
     """
 
     def __init__(self, *, icount: bool | None = None, lean: bool = True, silence_s: float = 0.05,
-                 cmd_timeout: float = 1.0, during=None, stop_event: threading.Event | None = None):
+                 cmd_timeout: float = 1.0, during=None, stop_event: threading.Event | None = None,
+                 secoc_key: bytes | None = None):
         self.icount, self.lean, self.silence_s, self.cmd_timeout = icount, lean, silence_s, cmd_timeout
+        self.secoc_key = secoc_key          # SecOC run control: the plant and the bridge (the board's CAN end)
         self.during, self.stop_event = during, stop_event
         self.run_stop = threading.Event()
         self.qemu = self.link = self.bridge = self.started = None
@@ -107,7 +109,7 @@ class Pil(Topology):
         self._start_link(s, buses[2])
         node_stop = threading.Event()
         s.plant = PlantNode(buses[0], params, clock, runs=1, stop_event=node_stop, spin_s=0.0,
-                            cmd_timeout=self.cmd_timeout)
+                            cmd_timeout=self.cmd_timeout, secoc=self._secoc())
         s.stack.enter_context(switch_interval(5e-4))
         self.bridge.start()
         s.stack.callback(self.bridge.stop)
@@ -138,10 +140,15 @@ class Pil(Topology):
             self.qemu_exit = self.qemu.stop()
         s.stack.callback(_stop)
 
+    def _secoc(self):
+        """A new SecOC end for one node (None without a key)."""
+        from hil.wire.secoc import for_run_control
+        return for_run_control(self.secoc_key) if self.secoc_key is not None else None
+
     def _start_link(self, s: Started, bus) -> None:
         """The firmware's UART and the bridge to ``bus`` (journal on); the first HELLO's time is kept."""
         self.link, self.bridge = _firmware_link(self.qemu, bus, lean=self.lean, silence_s=self.silence_s,
-                                                journal=True)
+                                                journal=True, secoc=self._secoc())
         s.stack.callback(self.link.shutdown)
         on_hello = self.link.on_hello
 
@@ -215,7 +222,8 @@ class Pil(Topology):
 def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep", n_cycles: int | None = None,
             lead: int = 4, record: bool = True, report: bool = True, stop_event: threading.Event | None = None,
             max_miss_rate: float = 1e-3, icount: bool | None = None, silence_s: float = 0.05,
-            cmd_timeout: float = 1.0, during=None, progress=None, log_files=None, lean: bool = True) -> PilResult:
+            cmd_timeout: float = 1.0, during=None, progress=None, log_files=None, lean: bool = True,
+            secoc_key: bytes | None = None) -> PilResult:
     """One PIL run: :func:`hil.bench.runner.run_bench` on :class:`Pil` (see the module docstring).
 
     ``during(qemu, bridge)`` runs in a thread alongside (fault tests: kill QEMU).  ``icount``
@@ -224,12 +232,16 @@ def run_pil(params: Params, out_dir: str | Path = ".", *, clock: str = "lockstep
     (:data:`hil.serial.firmware.NODE_CONSUMES`), no leading delimiter on the noiseless socket;
     False: the bytes ``backlash-hil bridge`` sends a real board.  ``cmd_timeout`` [s]: the
     plant's command watchdog; ``silence_s`` [s]: the bridge's.  ``log_files``: recording files
-    (suffix picks the format), default out_dir/bus.blf and bus.log.
+    (suffix picks the format), default out_dir/bus.blf and bus.log.  ``secoc_key``: authenticated run
+    control (hil/wire/secoc.py): the host and the plant, and the bridge for the firmware.
     """
+    from hil.wire.secoc import for_run_control
     pil = Pil(icount=icount, lean=lean, silence_s=silence_s, cmd_timeout=cmd_timeout, during=during,
-              stop_event=stop_event)
+              stop_event=stop_event, secoc_key=secoc_key)
+    host_kw = {"secoc": for_run_control(secoc_key)} if secoc_key is not None else None
     res = run_bench(params, pil, out_dir, clock=clock, n_cycles=n_cycles, lead=lead, record=record, report=report,
-                    stop_event=pil.run_stop, max_miss_rate=max_miss_rate, progress=progress, log_files=log_files)
+                    stop_event=pil.run_stop, max_miss_rate=max_miss_rate, progress=progress, log_files=log_files,
+                    host_kw=host_kw)
     if "summary" in res.files:                  # the figures only a target gives, after the bench's summary
         with open(res.files["summary"], "a") as fh:
             fh.write("\n" + format_target(pil.target) + "\n")

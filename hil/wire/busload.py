@@ -71,11 +71,12 @@ class BusLoad:
                             "bits_worst": r.bits_worst} for r in self.rows]}
 
     def format(self) -> str:
+        w = max([16] + [len(r.name) for r in self.rows])
         lines = [f"CAN bus load at {self.bitrate / 1e6:g} Mbit/s, control cycle {self.Ts * 1e3:g} ms "
                  f"(worst-case bit stuffing):",
-                 f"  {'frame':<16} {'id':>5} {'dlc':>3} {'rate/Hz':>8} {'bits':>5} {'load':>7}"]
+                 f"  {'frame':<{w}} {'id':>5} {'dlc':>3} {'rate/Hz':>8} {'bits':>5} {'load':>7}"]
         for r in self.rows:
-            lines.append(f"  {r.name:<16} {r.frame_id:#5x} {r.dlc:>3} {r.rate_hz:>8.1f} {r.bits_worst:>5} "
+            lines.append(f"  {r.name:<{w}} {r.frame_id:#5x} {r.dlc:>3} {r.rate_hz:>8.1f} {r.bits_worst:>5} "
                          f"{100 * r.bits_worst / r.period_s / self.bitrate:>6.2f}%")
         lines.append(f"  total {100 * self.load_worst:.1f} % worst case, {100 * self.load_nominal:.1f} % "
                      f"without stuffing (limit 50 %)")

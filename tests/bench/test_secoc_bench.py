@@ -167,7 +167,8 @@ def test_run_with_a_key_file_secures_the_processes_and_reports_it(tmp_path):
 def test_a_bad_key_file_is_refused_in_one_line(tmp_path):
     bad = tmp_path / "bad.key"
     bad.write_text("00" * 8)
-    for cmd in (["run", "--cycles", "10"], ["plant"], ["board"], ["bridge", "--serial", "loop://"]):
+    for cmd in (["run", "--cycles", "10"], ["plant"], ["board"], ["bridge", "--serial", "loop://"], ["demo"],
+                ["pil"]):
         r = _cli(*cmd, "--secoc-key", str(bad), timeout=60)
         assert r.returncode == 2, (cmd, r.stdout, r.stderr)
         last = r.stderr.strip().splitlines()[-1]

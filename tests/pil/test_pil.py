@@ -374,3 +374,18 @@ def test_pil_command_full_link_sends_every_frame(tmp_path):
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         pil = json.loads((out / "report.json").read_text())["pil"]
         assert (pil["bridge"]["filtered"] == 0) == filtered_zero, pil["bridge"]
+
+
+@arm
+@qemu
+def test_pil_run_with_secoc_run_control(tmp_path):
+    """``secoc_key``: the host sends HOST_HEARTBEAT_SEC, the plant and the bridge (the firmware's CAN
+    end) verify it; the firmware still gets a plain heartbeat and the run is bit-exact."""
+    from hil.serial.pil import run_pil
+    r = run_pil(_params("cross"), tmp_path, n_cycles=600, record=False, report=False,
+                secoc_key=bytes(range(16)))
+    assert r.passed, [c for c in r.bench.results["checks"] if not c["ok"]]
+    gate = r.bridge["secoc"]
+    assert gate["accepted"] >= 2 and gate["auth_failed"] == gate["unauthenticated"] == 0, gate
+    assert r.bench.results["nodes"]["plant"]["secoc_auth_failed"] == 0
+    assert r.target["firmware"]["node"]["rx_bad_crc"] == 0
