@@ -178,6 +178,12 @@ def test_zero_width_share_and_zero_time_constants_are_accepted():
         assert q == 1 << s
 
 
+def test_full_width_share_is_accepted():
+    """r_f = 1 (the width follows the whole envelope) is the upper end of [0, 1]: r_q = 2^SR exactly."""
+    k = _compile("crossfade", {"r_f": 1.0}, 24, 32768, 32767)[1]
+    assert k.r_q == 1 << k.r_shift
+
+
 def test_a_gain_that_needs_shift_1_is_found():
     """g = N Kv / (counts/rad 2^F) / word_lsb in [2^29, 2^30): only s = 1 holds it in q31 with 11+ bits."""
     bits, w_rated, N = 8, 1e-3, 1000.0
@@ -276,6 +282,7 @@ def test_coefficient_refusal_names_the_coefficient_and_its_format(design, name, 
         compile_board(dataclasses.replace(P.controller, **design), N, W, B)
     msg = str(e.value)
     assert msg.startswith(f"compile_board: {name} = "), msg
+    assert float(msg[len(f"compile_board: {name} = "):msg.index(" does not fit")]) > 0, msg     # the value itself
     assert msg.endswith(f" does not fit its format ({fmt}): it needs at least 11 significant bits in a q31 "
                         f"coefficient with a shift <= {max_shift}"), msg
 
