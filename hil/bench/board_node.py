@@ -207,17 +207,14 @@ class BoardNode(Node):
                 self._early = (tag, load)
             return
         if self.watchdog_periods and self._wd_feedback(tag):
+            self._forget_skipped(tag)
             self._wd_zero(tag)
             return
         if self._pending is not None:    # the previous cycle never got its setpoint
             ptag, pload, _ = self._pending
             self._pending = None
             self._step(ptag, None, pload, held=True)
-        if self.last_tag is not None:
-            gap = (tag - self.last_tag) & 0xF
-            # cycles skipped since the last feedback: their setpoints are dead
-            for j in range(1, gap):
-                self.slots[(self.last_tag + j) & 0xF] = None
+        self._forget_skipped(tag)
         sp = self.slots[tag]
         if sp is not None:
             self.slots[tag] = None
@@ -227,6 +224,14 @@ class BoardNode(Node):
             self._pending = (tag, load, time.monotonic())
         else:
             self._step(tag, None, load, held=True)
+
+    def _forget_skipped(self, tag: int) -> None:
+        """The cycles skipped since the last answered feedback (lost feedback): their setpoints are dead.
+        Also on the watchdog's path: a setpoint left in its slot across a trip would otherwise be taken,
+        16 cycles later, for the cycle with the same tag (issue 13: false mismatches after a recovery)."""
+        if self.last_tag is not None:
+            for j in range(1, (tag - self.last_tag) & 0xF):
+                self.slots[(self.last_tag + j) & 0xF] = None
 
     def _step(self, tag: int, phi_c: int | None, load: int, held: bool) -> None:
         if held or phi_c is None:

@@ -227,3 +227,27 @@ def test_a_feedback_that_overtakes_the_hosts_run_is_answered_after_the_reset():
     expect = [board_step(model, coeffs, 1000, 10), board_step(model, coeffs, 2000, 20)]
     assert [(c[1], c[2][:2]) for c in commands(bus)] == [(0, expect[0]), (1, expect[1])]
     assert node.steps == 2
+
+
+def test_setpoints_of_the_cycles_lost_before_a_trip_are_not_used_16_cycles_later(board):
+    """A setpoint streamed for a cycle whose feedback was lost stayed in its tag's slot across the
+    watchdog trip (the trip path skipped the clearing of lost cycles), and 16 cycles later the board
+    took it for the cycle with the same tag when that cycle's own setpoint was late: an unflagged,
+    wrong setpoint, which the shadow reported as integer-model mismatches after every recovery."""
+    node, bus, f = board
+    for k in range(300):                                   # normal cycles, setpoint then feedback
+        node.on_frame(f.sp(k & 15, 1000 + k))
+        node.on_frame(f.fb(k & 15, 0))
+    for k in range(300, 304):                              # setpoints streamed ahead, feedback lost
+        node.on_frame(f.sp(k & 15, 1000 + k))
+    for k in range(308, 316):                              # feedback back: trip, zeros, recovery
+        if k >= 312:
+            node.on_frame(f.sp(k & 15, 1000 + k))
+        node.on_frame(f.fb(k & 15, 0))
+    assert node.wd_trips == 1 and node.wd_zero_cmds >= 1 and node.state == P.STATE_RUN
+    before = node.steps
+    node.on_frame(f.fb(316 & 15, 0))     # cycle 316 (tag 12, as cycle 300): its own setpoint comes late
+    cmd = commands(bus)[-1]
+    assert node.steps == before + 1 and cmd[1] == 316 & 15
+    assert cmd[2][2] & P.CMD_FLAG_SP_HELD, "the board used a setpoint without flagging it held"
+    assert node.held == 1000 + 315                         # the last setpoint it used, not cycle 300's

@@ -226,10 +226,24 @@ static int wd_feedback(node_t *n, uint8_t tag, uint64_t now)
     return 1;
 }
 
-static void on_feedback(node_t *n, uint8_t tag, int64_t load, uint64_t now)
+/* The cycles skipped since the last answered feedback: their setpoints are dead.  Also on the
+ * watchdog's path: a setpoint left in its slot across a trip would otherwise be taken, 16 cycles
+ * later, for the cycle with the same tag (hil/bench/board_node.py _forget_skipped). */
+static void forget_skipped(node_t *n, uint8_t tag)
 {
     uint8_t j, gap;
+    if (n->last_tag >= 0) {
+        gap = (uint8_t)((tag - (uint8_t)n->last_tag) & 0xFu);
+        for (j = 1; j < gap; j++) {
+            n->slot_valid = (uint16_t)(n->slot_valid & ~(1u << ((uint8_t)(n->last_tag + j) & 0xFu)));
+        }
+    }
+}
+
+static void on_feedback(node_t *n, uint8_t tag, int64_t load, uint64_t now)
+{
     if (NODE_WD_PERIODS && wd_feedback(n, tag, now)) {
+        forget_skipped(n, tag);
         n->slot_valid = (uint16_t)(n->slot_valid & ~(1u << tag));
         command(n, tag, 0, 0, NODE_CMD_FLAG_WATCHDOG);
         n->last_tag = (int16_t)tag;
@@ -240,12 +254,7 @@ static void on_feedback(node_t *n, uint8_t tag, int64_t load, uint64_t now)
         n->pend = 0;
         step(n, n->pend_tag, 0, 0, n->pend_load);
     }
-    if (n->last_tag >= 0) {
-        gap = (uint8_t)((tag - (uint8_t)n->last_tag) & 0xFu);
-        for (j = 1; j < gap; j++) {           /* cycles skipped: their setpoints are dead */
-            n->slot_valid = (uint16_t)(n->slot_valid & ~(1u << ((uint8_t)(n->last_tag + j) & 0xFu)));
-        }
-    }
+    forget_skipped(n, tag);
     if (n->slot_valid & (1u << tag)) {
         n->slot_valid = (uint16_t)(n->slot_valid & ~(1u << tag));
         step(n, tag, 1, n->slots[tag], load);
