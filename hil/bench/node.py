@@ -28,16 +28,18 @@ from typing import Iterator
 import can
 
 from hil.wire import protocol as P
-from hil.wire.secoc import SecocStats
+from hil.wire.secoc import PLAIN_RUN_CONTROL, SECURED_RUN_CONTROL, SecocStats
 
-__all__ = ["Node", "gc_paused", "HEARTBEAT_S", "PLAIN_RUN_CONTROL", "SECURED_RUN_CONTROL"]
-
-#: the host's run-control frame, plain and secured (SecOC, hil/wire/secoc.py)
-PLAIN_RUN_CONTROL = "HOST_HEARTBEAT"
-SECURED_RUN_CONTROL = "HOST_HEARTBEAT_SEC"
+__all__ = ["Node", "gc_paused", "HEARTBEAT_S"]
 
 #: heartbeat period [s] of every node (the DBC's cycle time of the *_HEARTBEAT frames)
 HEARTBEAT_S = 0.1
+
+
+def _fold_into(life, cur) -> None:
+    """Add the counters of ``cur`` to ``life`` (two counter dataclasses of one kind, ``as_dict`` fields)."""
+    for name, v in cur.as_dict().items():
+        setattr(life, name, getattr(life, name) + v)
 
 
 @contextlib.contextmanager
@@ -157,14 +159,10 @@ class Node:
 
     def begin_run_counters(self) -> None:
         """Per-run receive counters: fold the current ones into :attr:`rx_lifetime`, start from zero."""
-        cur, life = self.rx.stats, self.rx_lifetime
-        for name in cur.as_dict():
-            setattr(life, name, getattr(life, name) + getattr(cur, name))
+        _fold_into(self.rx_lifetime, self.rx.stats)
         self.rx.stats = P.RxStats()
         if self.secoc is not None:
-            cur, life = self.secoc.stats, self.secoc_lifetime
-            for name, v in cur.as_dict().items():
-                setattr(life, name, getattr(life, name) + v)
+            _fold_into(self.secoc_lifetime, self.secoc.stats)
             self.secoc.stats = SecocStats()
 
     def rx_totals(self) -> dict:

@@ -15,12 +15,9 @@ from __future__ import annotations
 import can
 
 from hil.wire import protocol as P
-from hil.wire.secoc import SecOC
+from hil.wire.secoc import PLAIN_RUN_CONTROL as PLAIN, SECURED_RUN_CONTROL as SECURED, SecOC
 
 __all__ = ["RunControlGate"]
-
-PLAIN, SECURED = "HOST_HEARTBEAT", "HOST_HEARTBEAT_SEC"
-
 
 class RunControlGate:
     """``admit(msg)``: the frame to relay down (``msg`` itself, or the plain heartbeat rebuilt from an

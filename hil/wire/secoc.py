@@ -37,9 +37,12 @@ from pathlib import Path
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-__all__ = ["KEY_BYTES", "MAC_BYTES", "DEFAULT_PAST_MS", "DEFAULT_FUTURE_MS", "SecOC", "SecocStats", "load_key",
+__all__ = ["PLAIN_RUN_CONTROL", "SECURED_RUN_CONTROL", "KEY_BYTES", "MAC_BYTES", "DEFAULT_PAST_MS", "DEFAULT_FUTURE_MS", "SecOC", "SecocStats", "load_key",
            "cmac_aes128", "for_run_control", "KeyFile", "key_file", "add_secoc_argument", "secoc_of"]
 
+#: the host's run-control frame, plain and secured (the DBC names; one home for both)
+PLAIN_RUN_CONTROL = "HOST_HEARTBEAT"
+SECURED_RUN_CONTROL = "HOST_HEARTBEAT_SEC"
 #: AES-128 key length [bytes]
 KEY_BYTES = 16
 #: truncated authenticator on the wire [bytes] (24 bits)
@@ -185,7 +188,7 @@ def for_run_control(key: bytes, proto=None, **kw) -> SecOC:
     if proto is None:
         from hil.wire.protocol import default_protocol
         proto = default_protocol()
-    return SecOC(key, proto.spec("HOST_HEARTBEAT_SEC").frame_id, **kw)
+    return SecOC(key, proto.spec(SECURED_RUN_CONTROL).frame_id, **kw)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import time
 
 import can
 
-from hil.bench.node import PLAIN_RUN_CONTROL, SECURED_RUN_CONTROL
+from hil.wire.secoc import PLAIN_RUN_CONTROL, SECURED_RUN_CONTROL
 from hil.bench.runner import Threads, run_bench
 from hil.params import Params
 from hil.wire import protocol as P
