@@ -58,6 +58,8 @@ _OPTIONS = (
     ("params", None, "parameter TOML file (default: built-in parameters)"),
     ("clock", "lockstep", "plant clock: lockstep or realtime"),
     ("start-timeout", "20", "seconds to wait for the plant and board heartbeats"),
+    ("secoc-key", None, "SecOC key file (32 hex digits): authenticated run control (RUN/STOP) on the harness, "
+                        "the plant and the board; an external board needs the same key (docs/can-protocol.md)"),
 )
 
 
@@ -73,6 +75,7 @@ class HilConfig:
     bus_kwargs: dict = dataclasses.field(default_factory=dict)
     cmd_timeout: float = 1.0          # lockstep plant: wait this long for a command (lower it for fault runs)
     bitrate: int | None = None
+    secoc_key: str | None = None      # key file: SecOC run control on every node (hil.wire.secoc)
 
     def __post_init__(self):
         if self.board not in BOARD_KINDS:
@@ -83,6 +86,16 @@ class HilConfig:
             raise ValueError(f"hil start timeout must be > 0 s, got {self.start_timeout!r}")
         if self.bitrate is not None and not (isinstance(self.bitrate, int) and self.bitrate > 0):
             raise ValueError(f"hil bitrate must be a positive integer [bit/s], got {self.bitrate!r}")
+        if self.secoc_key is not None:
+            from hil.wire.secoc import load_key
+            load_key(self.secoc_key)         # a missing or malformed key file: one line naming it, now
+
+    def secoc(self):
+        """A new :class:`hil.wire.secoc.SecOC` for one node's run control, or None without a key."""
+        if self.secoc_key is None:
+            return None
+        from hil.wire.secoc import for_run_control, load_key
+        return for_run_control(load_key(self.secoc_key))
 
     def replace(self, **kw) -> "HilConfig":
         return dataclasses.replace(self, **kw)
@@ -105,6 +118,13 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
+    key = _opt(config, "secoc-key")
+    if key:                    # a bad key file is a usage error of the whole session, named at once
+        from hil.wire.secoc import load_key
+        try:
+            load_key(key)
+        except ValueError as e:
+            raise pytest.UsageError(f"--hil-secoc-key: {e}") from None
     config.addinivalue_line(
         "markers", "hil_params(**sections): parameter overrides for the hil_* fixtures, "
                    "e.g. @pytest.mark.hil_params(controller={'compensator': 'bias'})")
@@ -142,10 +162,14 @@ def hil_config(pytestconfig) -> HilConfig:
     cfg = python_can_config(_opt(pytestconfig, "interface") or None, _opt(pytestconfig, "channel") or None,
                             bitrate, _opt(pytestconfig, "can-config") or None, _opt(pytestconfig, "can-context") or None)
     extra = {k: v for k, v in cfg.items() if k not in ("interface", "channel", "bitrate")}
-    return HilConfig(interface=cfg["interface"], channel=cfg.get("channel"), bitrate=cfg.get("bitrate"),
-                     bus_kwargs=extra, board=_opt(pytestconfig, "board"), params_path=_opt(pytestconfig, "params"),
-                     clock=_opt(pytestconfig, "clock"),
-                     start_timeout=float(_opt(pytestconfig, "start-timeout")))
+    try:
+        return HilConfig(interface=cfg["interface"], channel=cfg.get("channel"), bitrate=cfg.get("bitrate"),
+                         bus_kwargs=extra, board=_opt(pytestconfig, "board"),
+                         params_path=_opt(pytestconfig, "params"), clock=_opt(pytestconfig, "clock"),
+                         start_timeout=float(_opt(pytestconfig, "start-timeout")),
+                         secoc_key=_opt(pytestconfig, "secoc-key") or None)
+    except ValueError as e:
+        raise pytest.UsageError(f"backlash-hil: {e}") from None
 
 
 @pytest.fixture
@@ -236,7 +260,7 @@ def hil_plant(hil_config, hil_params, hil_channel, _hil_faults):
     """The virtual plant on the bench channel (waits for the harness's RUN)."""
     from hil.bench.plant_node import PlantNode
     t = _NodeThread(lambda bus, stop: PlantNode(bus, hil_params, hil_config.clock, stop_event=stop,
-                                                cmd_timeout=hil_config.cmd_timeout),
+                                                cmd_timeout=hil_config.cmd_timeout, secoc=hil_config.secoc()),
                     hil_config, hil_channel, _hil_faults, "plant")
     yield t.node
     t.close()
@@ -252,7 +276,7 @@ def hil_board(hil_config, hil_params, hil_channel, _hil_faults):
     if hil_config.board == "qemu-m4":
         from hil.serial.pil import QemuBoardNode as BoardNode      # noqa: N813 (same interface)
     t = _NodeThread(lambda bus, stop: BoardNode(bus, hil_params, sync=hil_config.clock == "lockstep",
-                                                stop_event=stop), hil_config, hil_channel,
+                                                stop_event=stop, secoc=hil_config.secoc()), hil_config, hil_channel,
                     _hil_faults, "board")
     yield t.node
     t.close()
@@ -316,9 +340,10 @@ class Harness:
         self.runs += 1
         out = self.out_dir / f"run{self.runs}-{scenario}"
         topo = Attached(self.bus, plant=self.plant, board=self.board, start_timeout=self.config.start_timeout)
+        sec = self.config.secoc()
         return run_bench(params, topo, out, clock=self.config.clock, n_cycles=cycles, lead=lead, record=record,
                          report=report, max_miss_rate=max_miss_rate, hooks=hooks,
-                         bitrate=self.config.bitrate or 1e6)
+                         bitrate=self.config.bitrate or 1e6, host_kw={"secoc": sec} if sec is not None else None)
 
     def _baseline(self, scenario, params, cycles, lead):
         """The fault-free run of the same scenario and length (lockstep runs are deterministic), once."""

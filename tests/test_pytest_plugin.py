@@ -201,3 +201,50 @@ def test_bitrate_option_and_python_can_configuration(pytester, monkeypatch):
     r.assert_outcomes(passed=2)
     bad = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-bitrate", "fast", "-k", "config")
     bad.stdout.fnmatch_lines(["*--hil-bitrate must be an integer*"])
+
+
+def test_secoc_key_option_authenticates_run_control_on_every_node(pytester):
+    """--hil-secoc-key FILE: the harness, the plant and the board run under SecOC.  A plain STOP sent
+    on the bench bus during a run (valid E2E, what any node on the bus can send) ends the run without
+    the key, and is refused and counted with it."""
+    pytester.makepyfile(test_sec="""
+        import threading, time
+        import can
+        from hil.wire import protocol as P
+        from hil.wire.secoc import PLAIN_RUN_CONTROL
+
+        def test_run_with_a_spoofed_stop(hil_harness, hil_bus, hil_config):
+            proto = P.default_protocol()
+            tx, fid, stop = P.Sender(proto, [PLAIN_RUN_CONTROL]), proto.spec(PLAIN_RUN_CONTROL).frame_id, \\
+                threading.Event()
+
+            def attack():
+                time.sleep(0.3)
+                while not stop.wait(0.005):
+                    hil_bus.send(can.Message(arbitration_id=fid, is_extended_id=False,
+                                             data=tx.pack(PLAIN_RUN_CONTROL, P.STATE_STOP, 7)))
+            t = threading.Thread(target=attack, daemon=True)
+            t.start()
+            try:
+                res = hil_harness.run("harmonic", cycles=1500, record=False)
+            finally:
+                stop.set()
+                t.join(2)
+            checks = {c["name"]: c for c in res.results["checks"]}
+            assert res.passed, hil_harness.explain(res)
+            assert hil_config.secoc_key is not None
+            assert "run-control frames refused" in checks["run control authenticated (SecOC)"]["detail"]
+            for node in ("plant", "board"):
+                assert res.results["nodes"][node]["secoc_unauthenticated"] > 0
+    """)
+    key = pytester.path / "bench.key"
+    key.write_text("000102030405060708090a0b0c0d0e0f\n")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-secoc-key", str(key))
+    r.assert_outcomes(passed=1)
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider")            # no key: the STOP gets in
+    r.assert_outcomes(failed=1)
+    bad = pytester.path / "bad.key"
+    bad.write_text("not a key\n")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-secoc-key", str(bad))
+    r.stderr.fnmatch_lines([f"*--hil-secoc-key: SecOC key file {bad}: not hexadecimal*"])
+    assert r.ret == pytest.ExitCode.USAGE_ERROR

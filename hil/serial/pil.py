@@ -329,7 +329,8 @@ class QemuBoardNode:
 
     def __init__(self, bus, params: Params, *, sync: bool = False, sync_timeout: float = 0.5,
                  stop_event: threading.Event | None = None, watchdog_periods: int | None = None,
-                 recover_periods: int | None = None, icount: bool | None = None, lean: bool = True, **_ignored):
+                 recover_periods: int | None = None, icount: bool | None = None, lean: bool = True, secoc=None,
+                 **_ignored):
         from ..wire import protocol as P
         from . import firmware as fw
         wd = {k: v for k, v in (("board_periods", watchdog_periods), ("board_recover", recover_periods))
@@ -340,6 +341,7 @@ class QemuBoardNode:
         self.stop_event = stop_event or threading.Event()
         self.icount = sync if icount is None else icount
         self.lean = lean                          # the PIL link, as run_pil's
+        self.secoc = secoc                        # SecOC run control: the bridge is the board's CAN end
         self.proto = P.default_protocol()
         self.rx = type("Rx", (), {})()
         self.rx.stats = P.RxStats()
@@ -385,7 +387,8 @@ class QemuBoardNode:
         self.qemu = QemuBoard(self.image.elf, icount_shift=ICOUNT_SHIFT if self.icount else None).start()
         try:
             self.qemu.wait_listening()
-            self.link, self.bridge = _firmware_link(self.qemu, self.bus, lean=self.lean)
+            kw = {"secoc": self.secoc} if self.secoc is not None else {}
+            self.link, self.bridge = _firmware_link(self.qemu, self.bus, lean=self.lean, **kw)
             self._bridge_on_frame = self.link.on_frame
             self.link.on_frame = self._on_frame
             self.bridge.start()

@@ -42,3 +42,19 @@ def _swap(monkeypatch):
     r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-board", "qemu-m4")
     r.assert_outcomes(failed=1)
     assert "bit-exact" in r.stdout.str()
+
+
+def test_plugin_qemu_m4_with_a_secoc_key_puts_the_bridge_under_it(pytester):
+    """--hil-secoc-key with the firmware: the bridge is the board's CAN end and checks run control."""
+    pytester.makepyfile(test_user_bench='''
+def test_secured(hil_harness, hil_board):
+    res = hil_harness.run("harmonic", cycles=400)
+    assert res.passed, hil_harness.explain(res)
+    assert res.results["shadow"]["integer_exact_mismatches"] == 0
+    assert hil_board.bridge.gate is not None and hil_board.bridge.gate.secoc.stats.accepted > 0
+''')
+    key = pytester.path / "bench.key"
+    key.write_text("000102030405060708090a0b0c0d0e0f\n")
+    r = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--hil-board", "qemu-m4",
+                                      "--hil-secoc-key", str(key))
+    r.assert_outcomes(passed=1)
