@@ -157,6 +157,9 @@ class Bridge:
         data = bytes(msg.data)
         is_fb = msg.arbitration_id == self._fb_id and len(data) >= 2
         if is_fb:
+            # feedback flows whether or not the UART takes it: a board whose link is down (QEMU killed)
+            # is silent too (the write failing used to hide that, in 1 of 5 killed runs under load)
+            self._last_down_fb = now
             # stamped before the write: the board may answer before send_raw returns
             self._fb_sent[data[1] >> 4] = time.perf_counter()      # FB_Tag (DBC: byte 1 bits 4..7)
             if len(self._fb_sent) > 16:
@@ -167,13 +170,12 @@ class Bridge:
         seq = self.link.send_raw(e.mtype, data, None if self.journal is None else
                                  (self._journal_fb if is_fb else self._journal_other))
         t1 = time.perf_counter()
-        if seq is None:
-            return
-        st.down += 1
-        st.latency_down.add(t1 - now)
+        if seq is not None:
+            st.down += 1
+            st.latency_down.add(t1 - now)
+            if is_fb:
+                self._cycle_part(data[1] >> 4, t1 - now, 0)
         if is_fb:
-            self._cycle_part(data[1] >> 4, t1 - now, 0)
-            self._last_down_fb = t1
             self._check_silence(t1)
 
     def _journal_sent(self, seq: int) -> int:
