@@ -5,7 +5,8 @@ of the board's commands against the integer model (exact) and the float referenc
 (equivalence tolerance), both replayed by :func:`hil.equiv.replay.replay` on exactly the
 inputs the board received (the load counts of the feedback a command answers, the setpoint
 streamed for that cycle or, when the command says the board held it, the previous one; a
-watchdog zero command is replayed as the documented frozen step), drive metrics from the
+watchdog zero command is replayed as the documented frozen step, a setpoint the host sent late
+where the board took it, :func:`late_setpoint_uses`), drive metrics from the
 ``PLANT_STATUS`` snapshots, bus-observed timing, every node's error counters, and the
 verdict (criteria: docs/hil-bench.md).
 """
@@ -21,7 +22,8 @@ from hil.params import Params
 from hil.sim.loop import SIGNALS, Trace
 from hil.wire import protocol as P
 
-__all__ = ["analyze", "bus_timing", "node_counters", "shadow_check", "status_trace", "RX_ERRORS"]
+__all__ = ["analyze", "board_inputs", "bus_timing", "late_setpoint_uses", "node_counters", "shadow_check", "status_trace",
+           "MAX_LATE_USES", "RX_ERRORS"]
 
 #: CMD_Flags bit 3: the board's watchdog zero command (the controller did not step)
 CMD_FLAG_WATCHDOG = P.CMD_FLAG_WATCHDOG
@@ -33,10 +35,13 @@ def _signed_counts(c: int, bits: int) -> int:
     return c - (1 << bits) if c >= half else c
 
 
-def board_inputs(rec: HostRecord) -> dict:
+def board_inputs(rec: HostRecord, late_used: dict | None = None) -> dict:
     """What the board received for each command it sent, in order (duplicates and commands without a
-    recorded feedback left out): cycles, setpoints, load counts, watchdog flags and the words."""
+    recorded feedback left out): cycles, setpoints, load counts, watchdog flags and the words.
+    ``late_used``: cycle u -> cycle c, the board took the setpoint of c (sent late) for u
+    (:func:`late_setpoint_uses`)."""
     cc, sps, fb = rec.setpoints, rec.sp_streamed, rec.fb
+    late_used = late_used or {}
     held = 0
     out = {"k": [], "phi_c": [], "phi_l": [], "frozen": [], "w1": [], "w2": [],
            "unverifiable": 0, "first_unverifiable": None, "setpoint_held": 0, "watchdog_zero": 0, "gaps": 0,
@@ -62,12 +67,52 @@ def board_inputs(rec: HostRecord) -> dict:
             phi_c = held
             out["setpoint_held"] += 1
         else:
-            phi_c = sps[k] if k in sps else (cc[k] if k < len(cc) else held)
+            ks = late_used.get(k, k)
+            phi_c = sps[ks] if ks in sps else (cc[ks] if ks < len(cc) else held)
             held = phi_c
         for key, v in (("k", k), ("phi_c", phi_c), ("phi_l", f[0]), ("frozen", frozen), ("w1", w1), ("w2", w2)):
             out[key].append(v)
     out["last_k"] = last_k
     return out
+
+
+#: at most this many cycles are replayed with a late setpoint (each costs an integer replay)
+MAX_LATE_USES = 16
+
+
+def _first_mismatch(rec: HostRecord, params: Params, coeffs, late_used: dict) -> int | None:
+    """The cycle of the first integer-model mismatch with ``late_used`` (None: none)."""
+    from hil.equiv.replay import replay
+    inp = board_inputs(rec, late_used)
+    rp = replay(params, inp["phi_c"], inp["phi_l"], frozen=inp["frozen"], coeffs=coeffs, reference=False)
+    bad = np.nonzero((rp.integer[:, 0] != np.asarray(inp["w1"])) | (rp.integer[:, 1] != np.asarray(inp["w2"])))[0]
+    return int(inp["k"][bad[0]]) if len(bad) else None
+
+
+def late_setpoint_uses(rec: HostRecord, params: Params, coeffs) -> dict:
+    """The cycles for which the board took a setpoint the host sent late (realtime, ``rec.sp_late``).
+
+    A setpoint that reached the bus L >= 9 periods after its cycle c passes the board's 4-bit late check
+    when L mod 16 is 9..15 and is taken, as documented, for the next cycle u with its tag (c + 16 n,
+    n >= 1, u - c <= L + 16).  The host records every setpoint it sent 8 or more periods late by its
+    own clock; for a mismatch at such a u, the replay with the setpoint of c is tried, and kept if the
+    mismatch is gone there (the next one, if any, is later).  Returns {u: c}; empty without late sends.
+    """
+    late, used = rec.sp_late, {}
+    if not late:
+        return used
+    k0 = _first_mismatch(rec, params, coeffs, used)
+    while k0 is not None and len(used) < MAX_LATE_USES:
+        for c in sorted((c for c, n in late.items() if 16 <= k0 - c <= n + 16 and (k0 - c) % 16 == 0),
+                        reverse=True):
+            k1 = _first_mismatch(rec, params, coeffs, {**used, k0: c})
+            if k1 is None or k1 > k0:
+                used[k0] = c
+                k0 = k1
+                break
+        else:
+            break
+    return used
 
 
 def _float_check(kk, board: dict, ref: dict, spec: dict) -> dict:
@@ -107,7 +152,8 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
     from hil.equiv.tolerance import tolerance_spec
     from hil.equiv.replay import replay
     coeffs, report = compile_params(params)
-    inp = board_inputs(rec)
+    late_used = late_setpoint_uses(rec, params, coeffs)
+    inp = board_inputs(rec, late_used)
     rp = replay(params, inp["phi_c"], inp["phi_l"], frozen=inp["frozen"], coeffs=coeffs)
     kk = np.asarray(inp["k"], dtype=np.int64)
     board = {"w1": np.asarray(inp["w1"], dtype=float), "w2": np.asarray(inp["w2"], dtype=float)}
@@ -127,6 +173,8 @@ def shadow_check(rec: HostRecord, params: Params) -> dict:
         "unverifiable": inp["unverifiable"], "first_unverifiable": inp["first_unverifiable"],
         "setpoint_held": inp["setpoint_held"],
         "watchdog_zero": inp["watchdog_zero"],
+        "setpoints_sent_late": len(rec.sp_late),
+        "late_setpoints_used": {int(u): int(c) for u, c in sorted(late_used.items())},
         "integer_exact_mismatches": int(len(bad)), "first_mismatch": first_mismatch,
         "float_tolerance": {n: {"abs_tol": spec[n].abs_tol, "rel_tol": spec[n].rel_tol} for n in ("w1", "w2")},
     }
@@ -244,6 +292,23 @@ def _lost_sync(sh: dict) -> str:
             f"the board's state past it)")
 
 
+def _ambiguous_commands(rec: HostRecord, sh: dict) -> str:
+    """The harness's own ambiguity, when mismatches start at or after it: a command filed on the latest of
+    several cycles its 4-bit tag allows (16 or more feedbacks without a command), and no later command
+    proved the board lagged instead (hil.bench.command_cycles)."""
+    fm = sh.get("first_mismatch")
+    if fm is None:
+        return ""
+    jumps = [j for j in rec.cmd_jumps if j["earlier_candidates"] and j["cycle"] is not None
+             and j["cycle"] <= fm["cycle"]]
+    if not jumps:
+        return ""
+    j = jumps[-1]
+    return (f" (from cycle {j['cycle']} on, where the harness took the board's command as the first after lost "
+            f"ones; it answers cycle {j['cycle']} - 16 n (n <= {j['earlier_candidates']}) instead if the board "
+            f"lagged that far behind its feedback: 4-bit tags cannot tell the two apart)")
+
+
 def _secoc_check(nodes: dict, check) -> None:
     """Informational (never fails the run, the frames were refused): the run-control frames the
     nodes refused under SecOC, by node and reason; absent when the nodes run without a key."""
@@ -272,8 +337,13 @@ def _checks(rec: HostRecord, sh: dict, nodes: dict, clock: str, max_miss_rate: f
         check("deadline-miss rate", rate <= max_miss_rate,
               f"{rate:.2e} (limit {max_miss_rate:.0e}); {miss} cycles without a verifiable command")
     wd = f"; {sh['watchdog_zero']} watchdog zero commands replayed frozen" if sh["watchdog_zero"] else ""
+    if sh["late_setpoints_used"]:
+        wd += (f"; {len(sh['late_setpoints_used'])} cycles replayed with a setpoint the host sent 9+ periods "
+               f"late, which the board's 4-bit tag check takes for the next cycle with its tag "
+               f"(cycle: setpoint's cycle) {sh['late_setpoints_used']}")
     check("board == integer model (bit-exact)", sh["integer_exact_mismatches"] == 0 and sh["checked"] > 0,
           f"{sh['integer_exact_mismatches']} mismatches in {sh['checked']} commands{wd}{_lost_sync(sh)}"
+          f"{_ambiguous_commands(rec, sh)}"
           + (f", first {sh['first_mismatch']}" if sh["first_mismatch"] else ""))
     tol = sh["float_tolerance"]
     check("board ~ float reference (hil.equiv.equivalence tolerance)", sh["float_violations"] == 0 and sh["checked"] > 0,
@@ -306,6 +376,7 @@ def analyze(rec: HostRecord, params: Params, *, clock: str = "lockstep", max_mis
         "frames_recorded": rec.frames, "setpoints_skipped": rec.sp_skipped,
         "cycle_reanchors": [list(r) for r in rec.reanchors],
         "cycle_reanchors_refused": [list(r) for r in rec.reanchors_refused],
+        "command_jumps": list(rec.cmd_jumps),
         "node_states": dict(rec.fault_reports),
         "wall_clock": {"start": rec.t_start, "end": rec.t_end, "duration_s": rec.t_end - rec.t_start},
         "params": params.to_dict(),

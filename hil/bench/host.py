@@ -5,10 +5,10 @@ the heartbeat RUN, then streams ``HOST_SETPOINT`` frames ``lead`` cycles ahead o
 while it records every frame (its own too) and files what it needs into a
 :class:`HostRecord`: feedback and commands under their cycle, the ``PLANT_STATUS``
 snapshots, the final diagnostics.  Cycle indices are unwrapped from the 4-bit tags:
-feedback on the feedback sequence, commands on the feedback count (a command answers a
-feedback already seen, or the next one when it overtakes it), so a silence of the board
-longer than 16 periods (a board bus-off) does not file its commands under the wrong cycle;
-a silence of the plant is re-anchored on the 16-bit ``PS_Cycle`` (:meth:`Host._reanchor`).
+feedback on the feedback sequence, commands on the feedback count and the command sequence
+(:mod:`hil.bench.command_cycles`: neither a board bus-off nor a board lagging 16 periods or
+more behind its queue files a command under the wrong cycle); a silence of the plant is
+re-anchored on the 16-bit ``PS_Cycle`` (:meth:`Host._reanchor`).
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ import time
 import can
 import numpy as np
 
+from hil.bench.command_cycles import CommandCycles
 from hil.bench.node import Node, gc_paused
 from hil.bench.record import BenchError, HostRecord, bus_stamp
 from hil.params import Params
@@ -30,6 +31,10 @@ __all__ = ["Host"]
 
 #: PS_Faults bit 6: the plant's amplifiers are off (its command watchdog)
 FAULT_AMP_OFF = P.FAULT_AMP_OFF
+#: realtime: a setpoint sent this many periods (estimated) after its cycle or later is recorded as late
+#: (``HostRecord.sp_late``): from 9 on, the board's 4-bit tag check can take it for the cycle 16 n later
+#: (one period of margin on the estimate)
+SP_LATE_SUSPECT = 8
 
 
 class Host(Node):
@@ -74,6 +79,13 @@ class Host(Node):
 
     def _setpoint(self, k: int) -> None:
         self._send(self.proto.ID_SETPOINT, self.tx.pack("HOST_SETPOINT", k & 0xF, self.cc[k]))
+        if self.clock == "realtime" and self._k_fb >= 0:
+            # checked before the send (_on_feedback), but this thread may have been descheduled since,
+            # even inside the send: a setpoint that reached the bus 9 or more periods after its cycle
+            # can pass the board's 4-bit late check and be taken for the next cycle with its tag
+            late = self._k_fb + int(max(0.0, time.time() - self._t_fb) / self.params.controller.Ts) - k
+            if late >= SP_LATE_SUSPECT:
+                self._sp_late[k] = late
 
     def _stream_to(self, target: int) -> None:
         """Send the setpoints up to cycle ``target`` - 1 (at most the last one)."""
@@ -141,7 +153,9 @@ class Host(Node):
     def _begin(self, rec: HostRecord) -> None:
         """A fresh run: prime the setpoint stream, RUN."""
         self._k_fb = -1
-        self._last_cmd_k = -1
+        self._cmds = CommandCycles()
+        self._t_fb = math.nan
+        self._sp_late: dict = {}
         # re-anchoring on PS_Cycle: the feedback cycles filed since the last PS_Cycle that agreed,
         # and the first command filed since then
         self._since: list = []
@@ -221,6 +235,8 @@ class Host(Node):
                 rec.aborted = "interrupted"
                 break
         rec.t_end = time.time()
+        rec.cmd_jumps = self._cmds.jumps_report(rec.cmd)
+        rec.sp_late = dict(self._sp_late)
         if lockstep_stamps:
             recorder.new_cycle(self.n)          # STOP and the final diagnostics: after the last cycle
         if self.progress is not None:
@@ -253,7 +269,7 @@ class Host(Node):
 
     def _on_feedback(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
         self._k_fb = k_fb = self._fb_cycle(nib)
-        ts = bus_stamp(msg)
+        self._t_fb = ts = bus_stamp(msg)
         rec.fb[k_fb] = (vals[0], ts)
         since = self._since
         since.append(k_fb)
@@ -268,25 +284,21 @@ class Host(Node):
                 rec.sp_skipped += k_est + 1 - self._sp_next
                 self._sp_next = k_est + 1
         self._stream_to(k_fb + 1 + self.lead)
-        n = self.n
-        if k_fb >= n and self._t_past_end is None:
+        if k_fb >= self.n and self._t_past_end is None:
             self._t_past_end = time.monotonic()
-        return self._last_cmd_k >= n - 1 and k_fb >= n - 1
+        return self._done(self._cmds.last, k_fb)
 
     def _on_command(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
-        # the board answers feedback frames in order, one command each; a command answers a feedback the
-        # host has seen, or the next one (it may overtake its feedback on python-can's virtual bus, which
-        # puts a frame into each queue in turn): the latest cycle <= k_fb + 1 with this tag.  Unwrapping
-        # on the command sequence alone would alias after a board silence of more than 15 periods.
-        last, k_fb = self._last_cmd_k, self._k_fb
-        k = last + (((nib - last) & 0xF) or 16)
-        if k_fb >= 0:
-            k_tag = k_fb + 1 - ((k_fb + 1 - nib) & 0xF)
-            if k_tag > last:
-                k = k_tag
-        rec.cmd.append((k, vals[0], vals[1], vals[2], bus_stamp(msg)))
-        self._last_cmd_k = k
-        return k >= self.n - 1 and k_fb >= self.n - 1
+        # the cycle it answers, from its tag and the feedback seen (hil.bench.command_cycles: a silence
+        # of the board, or a board lagging 16 periods or more, aliases the 4-bit tags)
+        k = self._cmds.file(rec.cmd, nib, self._k_fb, (vals[0], vals[1], vals[2], bus_stamp(msg)))
+        return self._done(k, self._k_fb)
+
+    def _done(self, last_cmd_k: int, k_fb: int) -> bool:
+        """The run's last cycle is answered, and no command filing is still a hypothesis a later
+        command could refute (otherwise the run ends on ``end_grace``)."""
+        n = self.n
+        return last_cmd_k >= n - 1 and k_fb >= n - 1 and not self._cmds.pending
 
     def _on_status(self, rec: HostRecord, name, nib: int, vals, msg) -> bool:
         snap = self._snap
@@ -303,8 +315,8 @@ class Host(Node):
                     self._snap = None            # its cycle number is not believable: drop the snapshot
                     return False
                 if lost:
-                    self._last_cmd_k = self._reanchor(rec, self._since, self._cmd_i0, lost, self._last_cmd_k,
-                                                      self._sp_next, ks)
+                    self._cmds.last = self._reanchor(rec, self._since, self._cmd_i0, lost, self._cmds.last,
+                                                     self._sp_next, ks)
                     self._k_fb = k_fb + lost
                     self._sp_next += lost
                 self._since = [self._k_fb]
@@ -382,8 +394,11 @@ class Host(Node):
                 cmd[i] = (c[0] + lost,) + c[1:]
         sps = rec.sp_streamed
         cc = self.cc
+        late = self._sp_late
         for h in range(sp_next - 1, g - 1, -1):
             sps[h + lost] = sps.pop(h, cc[h])
+            if h in late:
+                late[h + lost] = late.pop(h)
         rec.reanchors.append((g, lost, ks))
         return last_cmd_k + lost if last_cmd_k >= g else last_cmd_k
 

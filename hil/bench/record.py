@@ -42,12 +42,15 @@ class HostRecord:
     t_end: float = math.nan
     aborted: str | None = None
     sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
+    sp_late: dict = field(default_factory=dict)      # realtime: cycle -> periods late its setpoint was sent (>= 8)
     plant_state: int | None = None
     board_state: int | None = None
     # cycles whose streamed setpoint is not the guidance's: after a re-anchor, the setpoints streamed
     # under the lost count (k -> counts the board received for cycle k)
     sp_streamed: dict = field(default_factory=dict)
     reanchors: list = field(default_factory=list)     # (cycle of the gap, cycles lost, at PS_Cycle)
+    # commands filed on the latest of several cycles their tag allows (hil.bench.command_cycles.Jump)
+    cmd_jumps: list = field(default_factory=list)     # {cycle, moved_back, earlier_candidates}
     reanchors_refused: list = field(default_factory=list)   # (host cycle, cycles claimed, PS_Cycle): no silence
     # watchdog states the nodes reported in their own frames: FAULT heartbeats, PS_Faults amplifiers off
     fault_reports: dict = field(default_factory=lambda: {"plant": 0, "board": 0})
