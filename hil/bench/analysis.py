@@ -23,7 +23,7 @@ from hil.sim.loop import SIGNALS, Trace
 from hil.wire import protocol as P
 
 __all__ = ["analyze", "board_inputs", "bus_timing", "late_setpoint_uses", "node_counters", "shadow_check", "status_trace",
-           "MAX_LATE_USES", "RX_ERRORS"]
+           "LATE_REACH", "MAX_LATE_USES", "RX_ERRORS"]
 
 #: CMD_Flags bit 3: the board's watchdog zero command (the controller did not step)
 CMD_FLAG_WATCHDOG = P.CMD_FLAG_WATCHDOG
@@ -78,6 +78,9 @@ def board_inputs(rec: HostRecord, late_used: dict | None = None) -> dict:
 
 #: at most this many cycles are replayed with a late setpoint (each costs an integer replay)
 MAX_LATE_USES = 16
+#: a late setpoint is tried for the cycles 16, 32, 48 and 64 after its own (its lateness is an estimate;
+#: a try is kept only where it removes the mismatch)
+LATE_REACH = 64
 
 
 def _first_mismatch(rec: HostRecord, params: Params, coeffs, late_used: dict) -> int | None:
@@ -94,17 +97,17 @@ def late_setpoint_uses(rec: HostRecord, params: Params, coeffs) -> dict:
 
     A setpoint that reached the bus L >= 9 periods after its cycle c passes the board's 4-bit late check
     when L mod 16 is 9..15 and is taken, as documented, for the next cycle u with its tag (c + 16 n,
-    n >= 1, u - c <= L + 16).  The host records every setpoint it sent 8 or more periods late by its
-    own clock; for a mismatch at such a u, the replay with the setpoint of c is tried, and kept if the
-    mismatch is gone there (the next one, if any, is later).  Returns {u: c}; empty without late sends.
+    n >= 1).  The host records every setpoint it sent 8 or more periods late by its own clock,
+    estimated high; for a mismatch at u = c + 16 n (u - c <= :data:`LATE_REACH`), the replay with the
+    setpoint of c is tried, and kept if the mismatch is gone there (the next one, if any, is later).
+    Returns {u: c}; empty without late sends.
     """
     late, used = rec.sp_late, {}
     if not late:
         return used
     k0 = _first_mismatch(rec, params, coeffs, used)
     while k0 is not None and len(used) < MAX_LATE_USES:
-        for c in sorted((c for c, n in late.items() if 16 <= k0 - c <= n + 16 and (k0 - c) % 16 == 0),
-                        reverse=True):
+        for c in sorted((c for c in late if 16 <= k0 - c <= LATE_REACH and (k0 - c) % 16 == 0), reverse=True):
             k1 = _first_mismatch(rec, params, coeffs, {**used, k0: c})
             if k1 is None or k1 > k0:
                 used[k0] = c

@@ -21,7 +21,7 @@ import numpy as np
 
 from hil.bench.command_cycles import CommandCycles
 from hil.bench.node import Node, gc_paused
-from hil.bench.record import BenchError, HostRecord, bus_stamp
+from hil.bench.record import BenchError, HostRecord, bus_stamp, late_setpoints
 from hil.params import Params
 from hil.sim.loop import guidance_angles, guidance_counts, n_steps_for
 from hil.wire import protocol as P
@@ -82,8 +82,12 @@ class Host(Node):
         if self.clock == "realtime" and self._k_fb >= 0:
             # checked before the send (_on_feedback), but this thread may have been descheduled since,
             # even inside the send: a setpoint that reached the bus 9 or more periods after its cycle
-            # can pass the board's 4-bit late check and be taken for the next cycle with its tag
-            late = self._k_fb + int(max(0.0, time.time() - self._t_fb) / self.params.controller.Ts) - k
+            # can pass the board's 4-bit late check and be taken for the next cycle with its tag.  Judged
+            # now (latest feedback + the time since) and at the end against the feedback time stamps
+            # (a plant catching up in a burst passes more cycles than the time since says)
+            now = time.time()
+            self._sp_sent_at[k] = now
+            late = self._k_fb + int(max(0.0, now - self._t_fb) / self.params.controller.Ts) - k
             if late >= SP_LATE_SUSPECT:
                 self._sp_late[k] = late
 
@@ -155,6 +159,7 @@ class Host(Node):
         self._k_fb = -1
         self._cmds = CommandCycles()
         self._t_fb = math.nan
+        self._sp_sent_at: dict = {}                   # realtime: cycle -> time.time() its setpoint's send returned
         self._sp_late: dict = {}
         # re-anchoring on PS_Cycle: the feedback cycles filed since the last PS_Cycle that agreed,
         # and the first command filed since then
@@ -236,7 +241,7 @@ class Host(Node):
                 break
         rec.t_end = time.time()
         rec.cmd_jumps = self._cmds.jumps_report(rec.cmd)
-        rec.sp_late = dict(self._sp_late)
+        rec.sp_late = late_setpoints(rec.fb, self._sp_sent_at, self._sp_late, SP_LATE_SUSPECT)
         if lockstep_stamps:
             recorder.new_cycle(self.n)          # STOP and the final diagnostics: after the last cycle
         if self.progress is not None:
@@ -394,11 +399,11 @@ class Host(Node):
                 cmd[i] = (c[0] + lost,) + c[1:]
         sps = rec.sp_streamed
         cc = self.cc
-        late = self._sp_late
         for h in range(sp_next - 1, g - 1, -1):
             sps[h + lost] = sps.pop(h, cc[h])
-            if h in late:
-                late[h + lost] = late.pop(h)
+            for late in (self._sp_late, self._sp_sent_at):
+                if h in late:
+                    late[h + lost] = late.pop(h)
         rec.reanchors.append((g, lost, ks))
         return last_cmd_k + lost if last_cmd_k >= g else last_cmd_k
 

@@ -3,11 +3,12 @@ carried out (:class:`BenchError`).  Filled by :class:`hil.bench.host.Host`, read
 :mod:`hil.bench.analysis`."""
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass, field
 
-__all__ = ["BenchError", "HostRecord", "bus_stamp"]
+__all__ = ["BenchError", "HostRecord", "bus_stamp", "late_setpoints"]
 
 
 def bus_stamp(msg) -> float:
@@ -16,6 +17,30 @@ def bus_stamp(msg) -> float:
     if isinstance(t, (int, float)) and math.isfinite(t) and 0.0 <= t < 2.0 ** 32:
         return t
     return time.time()
+
+
+def late_setpoints(fb: dict, sent_at: dict, late_then: dict, min_late: int) -> dict:
+    """The setpoints sent ``min_late`` or more periods after their cycle: cycle -> periods late.
+
+    ``late_then``: as the host judged at each send; ``sent_at``: cycle -> time [s] its send returned.
+    A setpoint reached the bus before that time, so the feedback frames stamped earlier (``fb``:
+    cycle -> (counts, time stamp); the stamp is taken when the frame is sent) bound the plant's cycle
+    when it got there from above: the larger of the two judgements is kept."""
+    out = dict(late_then)
+    if not sent_at or not fb:
+        return out
+    stamps = sorted((ts, k) for k, (_v, ts) in fb.items())
+    ts_sorted = [t for t, _k in stamps]
+    k_max, best = [], -1
+    for _t, k in stamps:
+        best = max(best, k)
+        k_max.append(best)
+    for c, t in sent_at.items():
+        i = bisect.bisect_right(ts_sorted, t)
+        late = (k_max[i - 1] - c) if i else -1
+        if late >= min_late and late > out.get(c, -1):
+            out[c] = late
+    return out
 
 
 class BenchError(RuntimeError):

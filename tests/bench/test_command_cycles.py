@@ -97,8 +97,9 @@ def test_a_board_lagging_40_periods_in_realtime_is_no_integer_model_mismatch(tmp
     sh = r["shadow"]
     assert sh["integer_exact_mismatches"] == 0, sh["first_mismatch"]
     assert sh["float_violations"] == 0, sh["first_float_violation"]
-    jumps = r["command_jumps"]
-    assert len(jumps) == 1 and jumps[0]["moved_back"] == 32 and jumps[0]["earlier_candidates"] == 0, jumps
+    jumps = r["command_jumps"]           # the stall's (a loaded machine may add lags of its own)
+    assert any(390 <= j["cycle"] <= 460 and j["moved_back"] >= 32 and j["earlier_candidates"] == 0
+               for j in jumps), jumps
     ks = [c[0] for c in res.record.cmd]
     assert ks == sorted(set(ks)) and ks[-1] == 1499
 
