@@ -102,3 +102,15 @@ def test_a_wrong_word_at_that_cycle_is_still_a_mismatch(tmp_path):
     out = analyze(rec, Params(), clock="realtime", max_miss_rate=1.0)
     assert out["shadow"]["integer_exact_mismatches"] >= 1 and _integer(out)["ok"] is False
     assert out["shadow"]["late_setpoints_used"] == {}
+
+
+def test_late_setpoints_bound_the_plant_cycle_by_the_feedback_stamps():
+    from hil.bench.record import late_setpoints
+    fb = {k: (0, 100.0 + k * 0.001) for k in range(50)}
+    fb[31] = (0, 100.0295)                 # stamped before 30 (two senders' clocks): the bound is a maximum
+    # cycle 20's send returned after feedback 30 was stamped: at most 10 late; cycle 40's before 39 was
+    out = late_setpoints(fb, {20: 100.0305, 40: 100.0385, 45: 99.0}, {}, 8)
+    assert out == {20: 11}                 # feedback 31 (stamped 100.0295) was out too
+    assert late_setpoints(fb, {20: 100.0305}, {20: 14}, 8) == {20: 14}     # the judgement at the send kept
+    assert late_setpoints(fb, {20: 100.0305}, {}, 12) == {}
+    assert late_setpoints({}, {20: 1.0}, {7: 9}, 8) == {7: 9}
