@@ -31,7 +31,7 @@ __all__ = ["Host"]
 
 #: PS_Faults bit 6: the plant's amplifiers are off (its command watchdog)
 FAULT_AMP_OFF = P.FAULT_AMP_OFF
-#: realtime: a setpoint sent this many periods (estimated) after its cycle or later is recorded as late
+#: a setpoint sent this many periods (estimated) after its cycle or later is recorded as late
 #: (``HostRecord.sp_late``): from 9 on, the board's 4-bit tag check can take it for the cycle 16 n later
 #: (one period of margin on the estimate)
 SP_LATE_SUSPECT = 8
@@ -79,14 +79,14 @@ class Host(Node):
 
     def _setpoint(self, k: int) -> None:
         self._send(self.proto.ID_SETPOINT, self.tx.pack("HOST_SETPOINT", k & 0xF, self.cc[k]))
+        # a setpoint that reaches the board 9 or more periods after its cycle can pass its 4-bit late
+        # check and be taken for the next cycle with its tag: realtime, this thread descheduled after
+        # its check (_on_feedback), even inside the send; lockstep, this thread descheduled longer than
+        # the board's sync timeout (the board holds and goes on).  Judged at the end against the
+        # feedback time stamps, and in realtime also now (latest feedback + the time since)
+        now = time.time()
+        self._sp_sent_at[k] = now
         if self.clock == "realtime" and self._k_fb >= 0:
-            # checked before the send (_on_feedback), but this thread may have been descheduled since,
-            # even inside the send: a setpoint that reached the bus 9 or more periods after its cycle
-            # can pass the board's 4-bit late check and be taken for the next cycle with its tag.  Judged
-            # now (latest feedback + the time since) and at the end against the feedback time stamps
-            # (a plant catching up in a burst passes more cycles than the time since says)
-            now = time.time()
-            self._sp_sent_at[k] = now
             late = self._k_fb + int(max(0.0, now - self._t_fb) / self.params.controller.Ts) - k
             if late >= SP_LATE_SUSPECT:
                 self._sp_late[k] = late
@@ -159,7 +159,7 @@ class Host(Node):
         self._k_fb = -1
         self._cmds = CommandCycles()
         self._t_fb = math.nan
-        self._sp_sent_at: dict = {}                   # realtime: cycle -> time.time() its setpoint's send returned
+        self._sp_sent_at: dict = {}                   # cycle -> time.time() its setpoint's send returned
         self._sp_late: dict = {}
         # re-anchoring on PS_Cycle: the feedback cycles filed since the last PS_Cycle that agreed,
         # and the first command filed since then

@@ -67,7 +67,7 @@ class HostRecord:
     t_end: float = math.nan
     aborted: str | None = None
     sp_skipped: int = 0                              # realtime: setpoints not sent, their cycle had passed
-    sp_late: dict = field(default_factory=dict)      # realtime: cycle -> periods late its setpoint was sent (>= 8)
+    sp_late: dict = field(default_factory=dict)      # cycle -> periods late its setpoint was sent (>= 8)
     plant_state: int | None = None
     board_state: int | None = None
     # cycles whose streamed setpoint is not the guidance's: after a re-anchor, the setpoints streamed
