@@ -93,12 +93,12 @@ def _first_mismatch(rec: HostRecord, params: Params, coeffs, late_used: dict) ->
 
 
 def late_setpoint_uses(rec: HostRecord, params: Params, coeffs) -> dict:
-    """The cycles for which the board took a setpoint the host sent late (realtime, ``rec.sp_late``).
+    """The cycles for which the board took a setpoint the host sent late (``rec.sp_late``).
 
     A setpoint that reached the bus L >= 9 periods after its cycle c passes the board's 4-bit late check
     when L mod 16 is 9..15 and is taken, as documented, for the next cycle u with its tag (c + 16 n,
-    n >= 1).  The host records every setpoint it sent 8 or more periods late by its own clock,
-    estimated high; for a mismatch at u = c + 16 n (u - c <= :data:`LATE_REACH`), the replay with the
+    n >= 1).  The host records every setpoint it sent 8 or more periods late (judged at the send in
+    realtime, and against the feedback time stamps in either clock); for a mismatch at u = c + 16 n (u - c <= :data:`LATE_REACH`), the replay with the
     setpoint of c is tried, and kept if the mismatch is gone there (the next one, if any, is later).
     Returns {u: c}; empty without late sends.
     """

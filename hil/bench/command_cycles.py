@@ -67,10 +67,7 @@ class CommandCycles:
     and may move the entries filed since an unproven jump 16 cycles back (see the module)."""
 
     def __init__(self) -> None:
-        self.reset()
-
-    def reset(self) -> None:
-        """A new run: no command yet."""
+        """One per run: no command yet."""
         self.last = -1                    # cycle of the latest command filed
         self.pending: list[Jump] = []     # jumps that a later command may still prove too far
         self.done: list[Jump] = []        # jumps resolved (no earlier candidate left) or expired
